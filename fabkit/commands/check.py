@@ -1,0 +1,39 @@
+"""``fabkit check MESH [--json] [--tol T]``: the C-mesh property of Lemma 2.4."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import solver
+
+from ..cli import add_quiet
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "check",
+        help="measure how close a mesh is to a C-mesh",
+        description="Measure edge lengths, edge-normal angles and star sphericity (Lemma 2.4). "
+        "Exit code 0 if the mesh is a C-mesh within --tol, 1 if not, 2 on error.",
+    )
+    p.add_argument("mesh", help="input mesh (.cmesh.json, .obj or .ply)")
+    p.add_argument("--json", action="store_true", help="print only JSON on stdout")
+    p.add_argument(
+        "--tol", type=float, default=1e-6, help="tolerance relative to the mean edge length"
+    )
+    add_quiet(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    mesh = solver.read(args.mesh)
+    metrics = solver.check(mesh, tol=args.tol)
+    if args.json:
+        json.dump(metrics.to_dict(), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(f"{args.mesh}")
+        print(metrics.table())
+    return 0 if metrics.is_cmesh else 1

@@ -1,0 +1,274 @@
+"""How close a mesh is to a C-mesh (Lemma 2.4, Eq. 1, Eq. 2, §6.2): ``fabkit check``.
+
+Definitions (all relative quantities are divided by the mean edge length l̄):
+
+* **edge length**: ``std_rel = std(l_e) / l̄``, ``max_dev_rel = max |l_e - l̄| / l̄``.
+* **angle**: gamma at each end of each edge, the angle between the edge (pointing
+  away from v) and n(v). ``mean_deg``, ``std_deg``, ``max_dev_deg = max |gamma - mean|``.
+  ``cos_max_dev = max |cos gamma - cos gamma̅|`` is the dimensionless deviation used
+  by ``is_cmesh``.
+* **sphericity** of an interior vertex star (§6.2): its diameter in the
+  direction of the normal of the least-squares plane through the neighbours,
+  ``max - min`` of ``<p - v, n>`` over v and its neighbours. In an exact C-mesh it is
+  ``l^2 / 2R`` at every vertex (0 for K-nets). ``mean_rel``, ``std_rel``,
+  ``max_rel`` are divided by l̄; ``max_dev_rel = max |d_v - mean d| / l̄``.
+* **radius** R = l̄ / (2 |cos gamma̅|) (Eq. 1); ``null`` when |cos gamma̅| <= tol (planar
+  stars, R = infinity). ``radius_spread_rel`` compares the per-vertex sphere radii
+  ``l^2 / 2h`` (h: height of v over its neighbours' plane) with R.
+* **twist** (Eq. 2) per edge; constant in a quad C-mesh (Prop. 3.2).
+* **is_cmesh**: ``max_dev_rel``, ``cos_max_dev`` and sphericity ``max_dev_rel`` all <= tol.
+* **collapse**: ``"straight"`` (is_cmesh and R = infinity), ``"circle"`` (is_cmesh, finite R)
+  or ``"none"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import MeshError
+from .geometry import edge_cosines, edge_lengths, estimate_normals, normalize, sphericity, twist
+from .mesh import CMesh, FloatArray, IntArray
+
+#: How many worst vertices and edges the report names.
+WORST = 5
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """The result of :func:`check`; :meth:`to_dict` is the ``fabkit check --json`` output.
+
+    The per-element arrays (``edge_dev_rel``, ``vertex_score`` ...) are kept for
+    plotting and for the worst-element tables.
+    """
+
+    summary: dict[str, Any]
+    edge_dev_rel: FloatArray
+    vertex_score: FloatArray
+    cos_dev: FloatArray
+    sphericity_rel: FloatArray
+    interior: IntArray
+    normals_estimated: bool
+    worst_vertices: list[dict[str, Any]] = field(default_factory=list)
+    worst_edges: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def is_cmesh(self) -> bool:
+        return bool(self.summary["is_cmesh"])
+
+    @property
+    def radius(self) -> float | None:
+        r = self.summary["radius"]
+        return None if r is None else float(r)
+
+    @property
+    def collapse(self) -> str:
+        return str(self.summary["collapse"])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: the documented keys plus the worst vertices and edges."""
+        d = dict(self.summary)
+        d["worst_vertices"] = self.worst_vertices
+        d["worst_edges"] = self.worst_edges
+        return d
+
+    def table(self) -> str:
+        """A readable multi-line report naming the worst vertices and edges."""
+        s = self.summary
+        u = s["units"]
+        el, an, sp = s["edge_length"], s["angle"], s["sphericity"]
+        R = "infinite (planar stars)" if s["radius"] is None else f"{s['radius']:.6g} {u}"
+        lines = [
+            f"{s['kind']} mesh: {s['vertices']} vertices, {s['faces']} faces, "
+            f"{s['interior_vertices']} interior, {s['irregular_vertices']} irregular"
+            + (" (normals estimated)" if self.normals_estimated else ""),
+            f"  edge length   mean {el['mean']:.6g} {u}   std/l {el['std_rel']:.3e}   "
+            f"max dev/l {el['max_dev_rel']:.3e}",
+            f"  angle gamma   mean {an['mean_deg']:.6f} deg   std {an['std_deg']:.3e} deg   "
+            f"max dev {an['max_dev_deg']:.3e} deg   max |dcos| {an['cos_max_dev']:.3e}",
+            f"  sphericity    mean/l {sp['mean_rel']:.3e}   std/l {sp['std_rel']:.3e}   "
+            f"max/l {sp['max_rel']:.3e}   max dev/l {sp['max_dev_rel']:.3e}",
+            f"  radius R      {R}",
+            f"  twist         mean {s['twist']['mean']:.6g} {u}   std {s['twist']['std']:.3e} {u}",
+            f"  collapse      {s['collapse']}",
+            f"  is_cmesh      {'yes' if s['is_cmesh'] else 'NO'} (tol {s['tol']:g} relative to l)",
+        ]
+        if not s["is_cmesh"]:
+            lines.append("  worst vertices (score = sum of incident deviations / l):")
+            for w in self.worst_vertices:
+                lines.append(
+                    f"    vertex {w['vertex']:>6}  score {w['score']:.3e}  "
+                    f"max edge dev/l {w['edge_dev_rel']:.3e}  |dcos| {w['cos_dev']:.3e}"
+                )
+            lines.append("  worst edges:")
+            for w in self.worst_edges:
+                lines.append(
+                    f"    edge {w['edge']:>6} ({w['vertices'][0]}-{w['vertices'][1]})  "
+                    f"length {w['length']:.6g} {u}  dev/l {w['dev_rel']:+.3e}"
+                )
+        return "\n".join(lines)
+
+
+def _stats(x: FloatArray) -> tuple[float, float]:
+    return (float(np.mean(x)), float(np.std(x))) if len(x) else (0.0, 0.0)
+
+
+def check(mesh: CMesh, tol: float = 1e-6) -> Metrics:
+    """Measure the C-mesh property (Lemma 2.4) of ``mesh``.
+
+    Parameters
+    ----------
+    mesh : CMesh
+        Normals are estimated (:func:`solver.geometry.estimate_normals`) when absent.
+    tol : float
+        Tolerance relative to the mean edge length, default 1e-6.
+
+    Raises
+    ------
+    MeshError
+        The mesh has no interior vertex (sphericity and R need a full star), or
+        ``tol`` is not a positive number.
+    """
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+        raise MeshError(f"`tol` must be a positive number, got {tol!r}")
+    mesh.require_interior("measuring the C-mesh property")
+    V = mesh.vertices
+    E = mesh.edges
+    estimated = mesh.normals is None
+    N = estimate_normals(V, mesh.faces, mesh.stars) if estimated else normalize(mesh.normals)  # type: ignore[arg-type]
+
+    L = edge_lengths(V, E)
+    lbar = float(L.mean())
+    if not lbar > 0:
+        raise MeshError("all edges have zero length")
+    dev = (L - lbar) / lbar
+
+    c0, c1 = edge_cosines(V, N, E)
+    cos_all = np.concatenate([c0, c1])
+    cbar = float(cos_all.mean())
+    ang = np.degrees(np.arccos(np.clip(cos_all, -1.0, 1.0)))
+    ang_mean, ang_std = _stats(ang)
+    cos_dev = np.abs(cos_all - cbar)
+
+    iv = mesh.interior_vertices
+    diam, height = sphericity(V, mesh.stars, iv, orient=N[iv])
+    sph = diam / lbar
+    sph_mean, sph_std = _stats(sph)
+    sph_dev = np.abs(sph - sph_mean)
+
+    tw = twist(V, N, E)
+    tw_mean, tw_std = _stats(tw)
+
+    planar = abs(cbar) <= tol
+    R = None if planar else lbar / (2 * abs(cbar))
+    spread = 0.0
+    if R is not None:
+        # per-vertex radius from the star's height over its neighbours' plane
+        nb_len2 = _mean_star_length2(mesh, L, iv)
+        with np.errstate(divide="ignore"):
+            Rv = nb_len2 / (2 * np.abs(height))
+        spread = float(np.max(np.abs(Rv - R)) / R) if np.all(np.isfinite(Rv)) else math.inf
+
+    ok = bool(
+        float(np.max(np.abs(dev))) <= tol
+        and float(np.max(cos_dev)) <= tol
+        and float(np.max(sph_dev, initial=0.0)) <= tol
+    )
+    collapse = "none" if not ok else ("straight" if planar else "circle")
+
+    # per-vertex score: the sum of the deviations incident to each vertex
+    n = mesh.n_vertices
+    score = np.zeros(n)
+    np.add.at(score, E[:, 0], np.abs(dev))
+    np.add.at(score, E[:, 1], np.abs(dev))
+    m = len(E)
+    np.add.at(score, E[:, 0], cos_dev[:m])
+    np.add.at(score, E[:, 1], cos_dev[m:])
+    score[iv] += sph_dev
+    vdev = np.zeros(n)
+    np.maximum.at(vdev, E[:, 0], np.abs(dev))
+    np.maximum.at(vdev, E[:, 1], np.abs(dev))
+    vcos = np.zeros(n)
+    np.maximum.at(vcos, E[:, 0], cos_dev[:m])
+    np.maximum.at(vcos, E[:, 1], cos_dev[m:])
+
+    worst_v = np.argsort(-score, kind="stable")[:WORST]
+    worst_e = np.argsort(-np.abs(dev), kind="stable")[:WORST]
+    summary: dict[str, Any] = {
+        "kind": mesh.kind,
+        "vertices": mesh.n_vertices,
+        "faces": mesh.n_faces,
+        "units": mesh.units,
+        "interior_vertices": int(len(iv)),
+        "irregular_vertices": int(len(mesh.irregular_vertices)),
+        "normals": "estimated" if estimated else "given",
+        "edge_length": {
+            "mean": lbar,
+            "std": float(np.std(L)),
+            "min": float(L.min()),
+            "max": float(L.max()),
+            "std_rel": float(np.std(dev)),
+            "max_dev_rel": float(np.max(np.abs(dev))),
+        },
+        "angle": {
+            "mean_deg": ang_mean,
+            "std_deg": ang_std,
+            "max_dev_deg": float(np.max(np.abs(ang - ang_mean))),
+            "cos_mean": cbar,
+            "cos_max_dev": float(np.max(cos_dev)),
+        },
+        "sphericity": {
+            "mean_rel": sph_mean,
+            "std_rel": sph_std,
+            "max_rel": float(np.max(sph)),
+            "max_dev_rel": float(np.max(sph_dev)),
+        },
+        "radius": R,
+        "radius_spread_rel": spread,
+        "twist": {"mean": tw_mean, "std": tw_std, "max": float(tw.max())},
+        "collapse": collapse,
+        "is_cmesh": ok,
+        "tol": float(tol),
+    }
+    return Metrics(
+        summary=summary,
+        edge_dev_rel=dev,
+        vertex_score=score,
+        cos_dev=cos_dev,
+        sphericity_rel=sph,
+        interior=iv,
+        normals_estimated=estimated,
+        worst_vertices=[
+            {
+                "vertex": int(v),
+                "score": float(score[v]),
+                "edge_dev_rel": float(vdev[v]),
+                "cos_dev": float(vcos[v]),
+            }
+            for v in worst_v
+        ],
+        worst_edges=[
+            {
+                "edge": int(e),
+                "vertices": [int(E[e, 0]), int(E[e, 1])],
+                "length": float(L[e]),
+                "dev_rel": float(dev[e]),
+            }
+            for e in worst_e
+        ],
+    )
+
+
+def _mean_star_length2(mesh: CMesh, L: FloatArray, verts: IntArray) -> FloatArray:
+    """Mean squared length of the edges at each vertex in ``verts``."""
+    E = mesh.edges
+    s = np.zeros(mesh.n_vertices)
+    c = np.zeros(mesh.n_vertices)
+    np.add.at(s, E[:, 0], L**2)
+    np.add.at(s, E[:, 1], L**2)
+    np.add.at(c, E[:, 0], 1.0)
+    np.add.at(c, E[:, 1], 1.0)
+    return s[verts] / c[verts]
