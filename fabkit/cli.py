@@ -30,6 +30,7 @@ COMMANDS: tuple[str, ...] = (
     "fabkit.commands.generate",
     "fabkit.commands.check",
     "fabkit.commands.convert",
+    "fabkit.commands.export",
 )
 
 Register = Callable[[argparse._SubParsersAction], None]
