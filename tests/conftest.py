@@ -1,0 +1,20 @@
+"""Shared fixtures: small exact C-meshes built from closed-form constructions."""
+
+from __future__ import annotations
+
+import pytest
+
+import solver
+from solver import CMesh
+
+
+@pytest.fixture(scope="session")
+def knet_mesh() -> CMesh:
+    """A 12 x 10 K-net with turning Cauchy curves (straight collapse, l = 20 mm)."""
+    return solver.knet(12, 10, length=20.0, step=0.1, angle=80.0, turning_u=3.0, turning_v=-2.0)
+
+
+@pytest.fixture(scope="session")
+def demo() -> CMesh:
+    """The built-in example (offset K-net, circular collapse)."""
+    return solver.demo_mesh()
