@@ -29,7 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     mesh = solver.read(args.mesh)
-    metrics = solver.check(mesh, tol=args.tol)
+    try:
+        metrics = solver.check(mesh, tol=args.tol)
+    except solver.MeshError as exc:
+        raise solver.MeshError(f"{args.mesh}: {exc}") from None
     if args.json:
         json.dump(metrics.to_dict(), sys.stdout, indent=2)
         sys.stdout.write("\n")
