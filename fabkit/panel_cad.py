@@ -1,0 +1,428 @@
+"""CAD solids of spherical panels and their support plates, and the panel export (§6.1).
+
+The geometry comes from :func:`fabkit.panels.panel_geometry`; this module turns
+it into OCCT solids with CadQuery (imported lazily, so ``import fabkit`` stays light).
+
+Construction of panel f (see ``../shared/REFERENCE.md``, CadQuery part):
+
+* a finite tool solid, the hexahedron bounded by the four side planes of the
+  panel (``sigma_e`` moved by gap / 2) and by two planes orthogonal to the panel
+  axis, one below the inner sphere and one above the outer sphere; its side
+  edges are the node axes N_i. No infinite half-space is used, and the tool is
+  far smaller than the sphere, so it cannot reach the sphere's far side;
+* the ball of the outer radius intersected with it, then the ball of the inner
+  radius cut away: one boolean chain per panel. Both spheres have their poles
+  orthogonal to the panel axis and their seam on the far side (x axis = -axis);
+* in the planar limit (K-nets) the hexahedron between the two panel planes *is*
+  the panel.
+
+Every solid is checked: valid, exactly one solid; otherwise :class:`PanelError`
+names the panel.
+
+Support plate of edge e: a plate of thickness w centred on ``sigma_e``, in the
+plane region bounded by the two node axes at the ends of e and by the circles of
+``sigma_e`` with the spheres of radius ``r_top`` (the inner face of the panels)
+and ``r_top - depth``. Its ends stop ``w/2 cot(alpha/2)`` before the node axis
+(alpha: the smallest angle to another plate at that node), so plates meeting
+at a node do not overlap.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from solver.io import atomic_write
+from solver.progress import progress
+
+from .panels import (
+    FloatArray,
+    PanelError,
+    PanelGeometry,
+    line_sphere,
+    panel_names,
+    panels_document,
+    plot_kinks,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    import cadquery as cq
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------ OCC helpers
+def _pnt(x: FloatArray) -> Any:
+    from OCP.gp import gp_Pnt
+
+    return gp_Pnt(float(x[0]), float(x[1]), float(x[2]))
+
+
+def _dir(x: FloatArray) -> Any:
+    from OCP.gp import gp_Dir
+
+    return gp_Dir(float(x[0]), float(x[1]), float(x[2]))
+
+
+def _ball(center: FloatArray, radius: float, axis: FloatArray) -> cq.Solid:
+    """A full ball whose poles are orthogonal to ``axis`` and whose seam is at ``-axis``."""
+    import cadquery as cq
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
+    from OCP.gp import gp_Ax2
+
+    a = np.asarray(axis, dtype=np.float64)
+    helper = np.eye(3)[int(np.argmin(np.abs(a)))]
+    pole = np.cross(a, helper)
+    pole /= np.linalg.norm(pole)
+    ax2 = gp_Ax2(_pnt(center), _dir(pole), _dir(-a))
+    return cq.Solid(BRepPrimAPI_MakeSphere(ax2, float(radius)).Solid())
+
+
+def _convex_solid(faces_pts: list[FloatArray]) -> cq.Solid:
+    """A solid from planar polygons ``(k, 3)`` given as the boundary of a convex body."""
+    import cadquery as cq
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.ShapeFix import ShapeFix_Solid
+    from OCP.TopAbs import TopAbs_SHELL
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+    sew = BRepBuilderAPI_Sewing(1e-7)
+    for pts in faces_pts:
+        wire = cq.Wire.makePolygon([cq.Vector(*map(float, p)) for p in pts], close=True)
+        sew.Add(cq.Face.makeFromWires(wire).wrapped)
+    sew.Perform()
+    exp = TopExp_Explorer(sew.SewedShape(), TopAbs_SHELL)
+    if not exp.More():
+        raise PanelError("could not sew the tool solid of a panel")
+    shell = TopoDS.Shell_s(exp.Current())
+    fix = ShapeFix_Solid()
+    solid = fix.SolidFromShell(shell)  # oriented outward
+    if not BRepCheck_Analyzer(solid).IsValid():
+        raise PanelError("the tool solid of a panel is not valid")
+    return cq.Solid(solid)
+
+
+def _one_solid(shape: cq.Shape, what: str) -> cq.Solid:
+    """The single solid in ``shape`` (the one nearest ``near`` if several); checked."""
+    import cadquery as cq
+
+    solids = shape.Solids()
+    if len(solids) != 1:
+        raise PanelError(f"{what}: the boolean operations gave {len(solids)} solids, not 1")
+    s = solids[0]
+    if not s.isValid():
+        raise PanelError(f"{what}: the solid is not valid")
+    return cq.Solid(s.wrapped)
+
+
+# ----------------------------------------------------------------------- solids
+def _hexahedron(
+    P: FloatArray, W: FloatArray, a: FloatArray, origin: FloatArray, lo: float, hi: float
+) -> cq.Solid:
+    """The tool bounded by the 4 corner lines ``P + t W`` and the levels lo, hi along a."""
+    h = np.einsum("ki,i->k", P - origin, a)
+    wa = W @ a
+    bot = P + ((lo - h) / wa)[:, None] * W
+    top = P + ((hi - h) / wa)[:, None] * W
+    faces = [bot[::-1], top]
+    for k in range(4):
+        k1 = (k + 1) % 4
+        faces.append(np.array([bot[k], bot[k1], top[k1], top[k]]))
+    return _convex_solid(faces)
+
+
+def panel_solid(geo: PanelGeometry, f: int) -> cq.Solid:
+    """The solid of panel f: a spherical shell piece bounded by the panel's side planes."""
+    P, W = geo.line_point[f], geo.line_dir[f]
+    a = geo.axis[f]
+    inner, outer = geo.radii
+    t = geo.thickness
+    name = panel_names(geo.n_panels)[f]
+    if geo.radius is None:
+        origin = geo.mesh.vertices[geo.center_vertex[f]]
+        return _one_solid(_hexahedron(P, W, a, origin, inner, outer), f"panel {name}")
+    c = geo.centers[f]
+    # levels: the lowest point of the inner sphere over the corner lines, with margin
+    Xin = line_sphere(P, W, np.broadcast_to(c, P.shape), inner)
+    cosb = float(np.min((Xin - c) @ a) / inner)
+    beta = math.acos(min(1.0, cosb))
+    lo = inner * math.cos(min(1.5 * beta + 1e-3, math.pi / 3)) - t
+    hi = outer + t
+    tool = _hexahedron(P, W, a, c, lo, hi)
+    piece = tool.intersect(_ball(c, outer, a)).cut(_ball(c, inner, a))
+    return _one_solid(piece, f"panel {name}")
+
+
+def _plate_end_clearance(geo: PanelGeometry, width: float) -> FloatArray:
+    """Set-back ``(e, 2)`` of each plate end from its node axis so that plates do not overlap."""
+    D = geo.diagonal
+    ED = D.edges
+    Vd = D.vertices
+    n = D.n_vertices
+    out = np.zeros((len(ED), 2))
+    # plate direction at each end, projected orthogonal to the node axis
+    dirs = []
+    for col in (0, 1):
+        i = ED[:, col]
+        j = ED[:, 1 - col]
+        v = Vd[j] - Vd[i]
+        N = geo.node_dir[i]
+        v = v - np.einsum("ij,ij->i", v, N)[:, None] * N
+        dirs.append(v / np.linalg.norm(v, axis=1, keepdims=True))
+    # smallest angle between plates at each node
+    min_cos = np.full(len(ED) * 2, -1.0)
+    ends = np.concatenate([ED[:, 0], ED[:, 1]])
+    U = np.concatenate(dirs)
+    order = np.argsort(ends, kind="stable")
+    se = ends[order]
+    starts = np.searchsorted(se, np.arange(n))
+    stops = np.searchsorted(se, np.arange(n), side="right")
+    for node in range(n):
+        idx = order[starts[node] : stops[node]]
+        if len(idx) < 2:
+            continue
+        G = U[idx] @ U[idx].T
+        np.fill_diagonal(G, -1.0)
+        min_cos[idx] = G.max(axis=1)
+    alpha = np.arccos(np.clip(min_cos, -1.0, 1.0))
+    back = np.where(alpha < math.pi - 1e-9, (width / 2) / np.tan(np.maximum(alpha, 1e-3) / 2), 0.0)
+    out[:, 0] = back[: len(ED)]
+    out[:, 1] = back[len(ED) :]
+    return out
+
+
+def support_solid(
+    geo: PanelGeometry, e: int, depth: float, width: float, setback: FloatArray | None = None
+) -> cq.Solid:
+    """The support plate of edge e of D: thickness ``width`` centred on ``sigma_e``."""
+    import cadquery as cq
+
+    if setback is None:
+        setback = _plate_end_clearance(geo, width)[e]
+    u = geo.plane_normal[e]
+    d = float(geo.plane_offset[e])
+    f = int(geo.edge_faces[e, 0])
+    k = int(np.flatnonzero(geo.face_edges[f] == e)[0])
+    P, W = geo.design_line_point, geo.design_line_dir
+    a = geo.axis[f]
+    ends = []
+    for kk in (k, (k + 1) % 4):
+        p, w = P[f, kk], W[f, kk]
+        ends.append((p - (u @ p - d) * u, w))  # on sigma_e
+    # the in-plane direction from end 0 to end 1, orthogonal to each end line
+    (p0, w0), (p1, w1) = ends
+    s0 = np.cross(u, w0)
+    s0 *= 1.0 if s0 @ (p1 - p0) > 0 else -1.0
+    s1 = np.cross(u, w1)
+    s1 *= 1.0 if s1 @ (p0 - p1) > 0 else -1.0
+    length = float(np.linalg.norm(p1 - p0))
+    setback = np.asarray(setback, dtype=np.float64)
+    if setback.sum() > 0.8 * length:
+        # a short edge of D: keep a fifth of the plate, the plates at its nodes then touch
+        log.warning(
+            "support plate %d: edge %.3g mm too short for the set-back %.3g mm; plates touch",
+            e + 1, length, float(setback.sum()),
+        )  # fmt: skip
+        setback = setback * (0.8 * length / setback.sum())
+    p0 = p0 + setback[0] * s0 / np.linalg.norm(s0)
+    p1 = p1 + setback[1] * s1 / np.linalg.norm(s1)
+    inner, outer = geo.radii
+    r_top = min(inner, outer)
+    r_bot = r_top - depth
+    name = f"support {e + 1}"
+    if geo.radius is None:
+        x0 = geo.mesh.vertices[geo.center_vertex[f]]
+
+        def at(p: FloatArray, w: FloatArray, lvl: float) -> FloatArray:
+            return np.asarray(p + ((lvl - (p - x0) @ a) / (w @ a)) * w)
+
+        pts = [at(p0, w0, r_bot), at(p0, w0, r_top), at(p1, w1, r_top), at(p1, w1, r_bot)]
+        wire = cq.Wire.makePolygon([cq.Vector(*map(float, x)) for x in pts], close=True)
+    else:
+        c = geo.centers[f]
+        m = c + (d - u @ c) * u  # centre of the circles in sigma_e
+
+        def on(p: FloatArray, w: FloatArray, r: float) -> FloatArray:
+            return line_sphere(p[None], w[None], c[None], r)[0]
+
+        def mid(x: FloatArray, y: FloatArray, r: float) -> FloatArray:
+            rr = math.sqrt(max(r * r - float((m - c) @ (m - c)), 0.0))
+            v = (x + y) / 2 - m
+            return np.asarray(m + rr * v / np.linalg.norm(v))
+
+        a0t, a1t = on(p0, w0, r_top), on(p1, w1, r_top)
+        a0b, a1b = on(p0, w0, r_bot), on(p1, w1, r_bot)
+        V = lambda x: cq.Vector(*map(float, x))  # noqa: E731
+        edges = [
+            cq.Edge.makeLine(V(a0b), V(a0t)),
+            cq.Edge.makeThreePointArc(V(a0t), V(mid(a0t, a1t, r_top)), V(a1t)),
+            cq.Edge.makeLine(V(a1t), V(a1b)),
+            cq.Edge.makeThreePointArc(V(a1b), V(mid(a0b, a1b, r_bot)), V(a0b)),
+        ]
+        wire = cq.Wire.assembleEdges(edges)
+    face = cq.Face.makeFromWires(wire)
+    face = face.translate(cq.Vector(*map(float, -u * width / 2)))
+    plate = cq.Solid.extrudeLinear(face, cq.Vector(*map(float, u * width)))
+    return _one_solid(plate, name)
+
+
+# ----------------------------------------------------------------------- export
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_panels` wrote and how long it took."""
+
+    out_dir: Path
+    files: list[str]
+    n_panels: int
+    n_supports: int
+    seconds: float
+    seconds_solids: float
+    seconds_step: float
+    document: dict[str, Any]
+
+
+@contextlib.contextmanager
+def _temp_beside(target: Path, suffix: str) -> Any:
+    """A temporary path beside ``target`` (same suffix, for exporters that dispatch on it)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=suffix, dir=target.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _write_step(shape: cq.Shape, target: Path) -> None:
+    import cadquery as cq
+
+    with _temp_beside(target, ".step") as tmp:
+        cq.exporters.export(shape, tmp, exportType="STEP")
+
+
+def _colour(value: float, hi: float) -> tuple[float, float, float]:
+    import matplotlib
+
+    rgba = matplotlib.colormaps["viridis"](value / hi if hi > 0 else 0.0)
+    return (float(rgba[0]), float(rgba[1]), float(rgba[2]))
+
+
+def export_panels(
+    geo: PanelGeometry,
+    out_dir: str | os.PathLike[str],
+    *,
+    supports: float | None = None,
+    support_width: float | None = None,
+    stl: bool = True,
+    png: bool = True,
+    protect: tuple[str | os.PathLike[str], ...] = (),
+) -> ExportResult:
+    """Write P0001.step ..., panels.step, panels.stl, panels.json and panels.png into ``out_dir``.
+
+    Parameters
+    ----------
+    geo : PanelGeometry
+    out_dir : directory (created if missing).
+    supports : float, optional
+        Depth of the support plates (mm); None = no supports.
+    support_width : float, optional
+        Plate thickness, default the panel thickness.
+    protect : paths that must not be overwritten (the CLI passes its input mesh).
+
+    Every file is written to a temporary name beside its target and renamed, so
+    a failure leaves no half-written file; all solids are built and checked
+    before the first file is written.
+    """
+    import cadquery as cq
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    if supports is not None and not (math.isfinite(supports) and supports > 0):
+        raise PanelError(f"`supports` (depth) must be a positive length, got {supports!r}")
+    width = geo.thickness if support_width is None else float(support_width)
+    if not (math.isfinite(width) and width > 0):
+        raise PanelError(f"`support_width` must be a positive length, got {support_width!r}")
+    if out.exists() and not out.is_dir():
+        raise PanelError(f"--out {str(out)!r} exists and is not a directory")
+    names = panel_names(geo.n_panels)
+    files = [f"{n}.step" for n in names]
+    targets = [out / f for f in files] + [out / "panels.step", out / "panels.json"]
+    for p in protect:
+        pp = Path(p)
+        for tgt in targets:
+            if pp.exists() and tgt.exists() and os.path.samefile(pp, tgt):
+                raise PanelError(f"refusing to overwrite the input file {str(pp)!r}")
+
+    solids = [
+        panel_solid(geo, f)
+        for f in progress(range(geo.n_panels), total=geo.n_panels, desc="panels")
+    ]
+    plates: list[cq.Solid] = []
+    if supports is not None:
+        back = _plate_end_clearance(geo, width)
+        for e in progress(range(len(geo.plane_offset)), desc="supports"):
+            plates.append(support_solid(geo, e, supports, width, back[e]))
+    t1 = time.perf_counter()
+
+    out.mkdir(parents=True, exist_ok=True)
+    for s, tgt in zip(solids, targets, strict=False):
+        _write_step(s, tgt)
+    pmax = np.nan_to_num(np.where(np.isfinite(geo.kinks_deg), geo.kinks_deg, 0.0)).max(axis=1)
+    hi = float(pmax.max(initial=0.0))
+    assy = cq.Assembly(name="panels")
+    for f, s in enumerate(solids):
+        assy.add(s, name=names[f], color=cq.Color(*_colour(float(pmax[f]), hi)))
+    for e, s in enumerate(plates):
+        assy.add(
+            s, name=f"S{e + 1:0{max(4, len(str(len(plates))))}d}", color=cq.Color(0.6, 0.6, 0.62)
+        )
+    with _temp_beside(out / "panels.step", ".step") as tmp:
+        assy.export(tmp, exportType="STEP")
+    t2 = time.perf_counter()
+    written = [*files, "panels.step"]
+    if stl:
+        comp = cq.Compound.makeCompound([*solids, *plates])
+        with _temp_beside(out / "panels.stl", ".stl") as tmp:
+            cq.exporters.export(comp, tmp, exportType="STL", tolerance=0.05, angularTolerance=0.1)
+        written.append("panels.stl")
+    doc = panels_document(geo, files)
+    doc["summary"]["supports"] = (
+        None if supports is None else {"count": len(plates), "depth": supports, "width": width}
+    )
+    with atomic_write(out / "panels.json") as fh:
+        json.dump(doc, fh, indent=2)
+        fh.write("\n")
+    written.append("panels.json")
+    if png:
+        plot_kinks(geo, out / "panels.png")
+        written.append("panels.png")
+    t3 = time.perf_counter()
+    log.info(
+        "%d panels, %d supports: solids %.2f s, STEP %.2f s, total %.2f s",
+        len(solids), len(plates), t1 - t0, t2 - t1, t3 - t0,
+    )  # fmt: skip
+    return ExportResult(
+        out_dir=out,
+        files=written,
+        n_panels=len(solids),
+        n_supports=len(plates),
+        seconds=t3 - t0,
+        seconds_solids=t1 - t0,
+        seconds_step=t2 - t1,
+        document=doc,
+    )
