@@ -30,7 +30,10 @@ log = logging.getLogger(__name__)
 Stage = Callable[[Path, CMesh], list[str]]
 
 #: fabkit's own stages, in order: (name, "module:function").
-STAGES: tuple[tuple[str, str], ...] = (("mesh", "fabkit.demo:mesh_stage"),)
+STAGES: tuple[tuple[str, str], ...] = (
+    ("mesh", "fabkit.demo:mesh_stage"),
+    ("panels", "fabkit.panel_cad:demo_stage"),
+)
 
 
 def _load(ref: str) -> Stage:

@@ -231,7 +231,7 @@ def support_solid(
     setback = np.asarray(setback, dtype=np.float64)
     if setback.sum() > 0.8 * length:
         # a short edge of D: keep a fifth of the plate, the plates at its nodes then touch
-        log.warning(
+        log.debug(
             "support plate %d: edge %.3g mm too short for the set-back %.3g mm; plates touch",
             e + 1, length, float(setback.sum()),
         )  # fmt: skip
@@ -375,6 +375,17 @@ def export_panels(
     plates: list[cq.Solid] = []
     if supports is not None:
         back = _plate_end_clearance(geo, width)
+        ED = geo.diagonal.edges
+        lengths = np.linalg.norm(
+            geo.diagonal.vertices[ED[:, 1]] - geo.diagonal.vertices[ED[:, 0]], axis=1
+        )
+        short = int(np.count_nonzero(back.sum(axis=1) > 0.8 * lengths))
+        if short:
+            log.warning(
+                "%d of %d support plates are shorter than the set-back their width %.3g needs at "
+                "the nodes: they are kept at a fifth of their length and touch their neighbours",
+                short, len(ED), width,
+            )  # fmt: skip
         for e in progress(range(len(geo.plane_offset)), desc="supports"):
             plates.append(support_solid(geo, e, supports, width, back[e]))
     t1 = time.perf_counter()
@@ -426,3 +437,23 @@ def export_panels(
         seconds_step=t2 - t1,
         document=doc,
     )
+
+
+# ------------------------------------------------------------------------- demo
+def demo_stage(out: Path, mesh: Any) -> list[str]:
+    """``fabkit demo`` stage: spherical panels and supports of the example mesh (§6.1)."""
+    from .panels import panel_geometry
+
+    geo = panel_geometry(mesh, parity=0, thickness=8.0, side="in", gap=0.0)
+    res = export_panels(geo, Path(out) / "panels", supports=40.0)
+    s = res.document["summary"]
+    return [
+        f"{res.n_panels} spherical panels of one radius R = {geo.radius:.3f} mm, t = 8 mm, "
+        f"{res.n_supports} support plates 40 mm deep (every solid valid, one per file)",
+        f"kinks: max {s['max_kink_deg']:.2f} deg, mean {s['mean_kink_deg']:.2f} deg; flat panels "
+        f"on D: max {s['flat_max_kink_deg']:.2f} deg, mean {s['flat_mean_kink_deg']:.2f} deg",
+        f"torsion-free residual {s['torsion_residual']:.1e} mm; {res.seconds:.1f} s "
+        f"({res.n_panels / res.seconds_solids:.0f} panels/s solids)",
+        f"files: P0001.step ... P{res.n_panels:04d}.step, panels.step, panels.stl, panels.json, "
+        f"panels.png in {res.out_dir}",
+    ]

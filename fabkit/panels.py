@@ -354,6 +354,8 @@ def panel_geometry(
     R: float | None = metrics.radius if isinstance(radius, str) else radius
     if R is not None and not (math.isfinite(R) and R > 0):
         raise PanelError(f"`radius` must be a positive length or None, got {R!r}")
+    if R is not None and side == "in" and thickness >= R:
+        raise PanelError(f"`thickness` {thickness:g} must be smaller than the radius R = {R:.6g}")
     try:
         D = mesh.diagonal_mesh(parity)
     except solver.MeshError as exc:

@@ -10,7 +10,7 @@ import argparse
 import importlib
 
 #: exporter modules, in the order ``fabkit export -h`` lists them.
-EXPORTERS: tuple[str, ...] = ()
+EXPORTERS: tuple[str, ...] = ("fabkit.commands.export_panels",)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

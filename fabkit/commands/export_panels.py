@@ -1,0 +1,105 @@
+"""``fabkit export panels MESH --out DIR``: spherical panels of one radius, supports (§6.1).
+
+Writes ``P0001.step`` ... (one solid per panel), ``panels.step`` (an assembly of
+panels and support plates, named and coloured), ``panels.stl`` (preview),
+``panels.json`` and ``panels.png`` (panels coloured by their largest kink,
+spherical vs flat). A mesh that is not a C-mesh within ``--tol`` is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import solver
+
+from ..cli import add_quiet
+
+log = logging.getLogger(__name__)
+
+
+def register(what: argparse._SubParsersAction) -> None:
+    p = what.add_parser(
+        "panels",
+        help="spherical panels of one radius with a torsion-free support structure (STEP)",
+        description="CAD solids of the spherical panels of the diagonal mesh of a quad C-mesh "
+        "with circular collapse (Prop. 6.1): one radius R for every panel, side faces in the "
+        "planes of the torsion-free support structure. K-nets give planar panels. All lengths "
+        "in the mesh units (mm).",
+    )
+    p.add_argument("mesh", help="input C-mesh (.cmesh.json, .obj or .ply)")
+    p.add_argument("--out", required=True, help="output directory (created if missing)")
+    p.add_argument(
+        "--thickness", type=float, default=10.0, help="panel thickness t (default 10 mm)"
+    )
+    p.add_argument(
+        "--side",
+        choices=("in", "out"),
+        default="in",
+        help="shell between R - t and R (in, towards the sphere centres) or R and R + t (out)",
+    )
+    p.add_argument(
+        "--diagonal",
+        choices=("even", "odd"),
+        default="even",
+        help="vertices of the diagonal mesh D (even: the parity of vertex 0)",
+    )
+    p.add_argument(
+        "--supports",
+        type=float,
+        default=None,
+        metavar="DEPTH",
+        help="add support plates in the planes sigma_e, DEPTH deep behind the panels",
+    )
+    p.add_argument(
+        "--support-width",
+        type=float,
+        default=None,
+        metavar="W",
+        help="thickness of the support plates (default: the panel thickness)",
+    )
+    p.add_argument(
+        "--gap", type=float, default=0.0, help="joint width between neighbouring panels (mm)"
+    )
+    p.add_argument(
+        "--tol", type=float, default=1e-6, help="C-mesh tolerance relative to the edge length"
+    )
+    add_quiet(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..panel_cad import export_panels
+    from ..panels import panel_geometry
+
+    mesh = solver.read(args.mesh)
+    geo = panel_geometry(
+        mesh,
+        parity=0 if args.diagonal == "even" else 1,
+        thickness=args.thickness,
+        side=args.side,
+        gap=args.gap,
+        tol=args.tol,
+    )
+    res = export_panels(
+        geo,
+        Path(args.out),
+        supports=args.supports,
+        support_width=args.support_width,
+        protect=(args.mesh,),
+    )
+    s = res.document["summary"]
+    u = mesh.units
+    R = "infinite (planar panels)" if geo.radius is None else f"{geo.radius:.6g} {u}"
+    print(f"{res.n_panels} panels ({args.diagonal} diagonal mesh), mould radius {R}")
+    print(
+        f"  kink max {s['max_kink_deg']:.3f} deg, mean {s['mean_kink_deg']:.3f} deg "
+        f"(flat panels: max {s['flat_max_kink_deg']:.3f}, mean {s['flat_mean_kink_deg']:.3f})"
+    )
+    print(
+        f"  torsion-free residual {s['torsion_residual']:.2e} {u}, total area "
+        f"{s['total_area']:.6g} {u}^2, {res.n_supports} support plates"
+    )
+    print(f"  wrote {len(res.files)} files to {res.out_dir} in {res.seconds:.1f} s")
+    return 0
