@@ -21,8 +21,9 @@ names the panel.
 
 Support plate of edge e: a plate of thickness w centred on ``sigma_e``, in the
 plane region bounded by the two node axes at the ends of e and by the circles of
-``sigma_e`` with the spheres of radius ``r_top`` (the inner face of the panels)
-and ``r_top - depth``. Its ends stop ``w/2 cot(alpha/2)`` before the node axis
+``sigma_e`` with the spheres of radius ``r_top`` (the inner face of the panels,
+lowered so that the plate faces at ``±w/2`` stay behind the panels) and
+``r_top - depth``. Its ends stop ``w/2 cot(alpha/2)`` before the node axis
 (alpha: the smallest angle to another plate at that node), so plates meeting
 at a node do not overlap.
 """
@@ -248,7 +249,9 @@ def support_solid(
         def at(p: FloatArray, w: FloatArray, lvl: float) -> FloatArray:
             return np.asarray(p + ((lvl - (p - x0) @ a) / (w @ a)) * w)
 
-        pts = [at(p0, w0, r_bot), at(p0, w0, r_top), at(p1, w1, r_top), at(p1, w1, r_bot)]
+        # the plate's top corners at +-w/2 off sigma_e must stay behind both panels' planes
+        top = r_top - width / 2 * abs(float(u @ a))
+        pts = [at(p0, w0, r_bot), at(p0, w0, top), at(p1, w1, top), at(p1, w1, r_bot)]
         wire = cq.Wire.makePolygon([cq.Vector(*map(float, x)) for x in pts], close=True)
     else:
         c = geo.centers[f]
@@ -262,6 +265,12 @@ def support_solid(
             v = (x + y) / 2 - m
             return np.asarray(m + rr * v / np.linalg.norm(v))
 
+        # Extruded +-w/2 along u, a point of the top arc moves from radius r to
+        # sqrt(r^2 + 2 h s + s^2) (h = distance of sigma_e from c): shrink r so the whole
+        # plate stays inside the inner sphere of both panels (mirror images in sigma_e).
+        h = abs(float(d - u @ c))
+        delta = width / 2
+        r_top = math.sqrt(r_top**2 - 2 * h * delta - delta**2)
         a0t, a1t = on(p0, w0, r_top), on(p1, w1, r_top)
         a0b, a1b = on(p0, w0, r_bot), on(p1, w1, r_bot)
         V = lambda x: cq.Vector(*map(float, x))  # noqa: E731
