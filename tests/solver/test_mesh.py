@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -124,3 +126,23 @@ def test_inconsistent_orientation_is_fixed_or_refused() -> None:
     F[0] = F[0][::-1]
     with pytest.raises(MeshError, match="orient"):
         CMesh(m.vertices, F)
+
+
+def test_combinatorics_from_faces_alone(tmp_path: Path) -> None:
+    """Shuffled vertices, faces and face start corners (as from any OBJ) give the same strips."""
+    base = solver.knet(7, 6)
+    rng = np.random.default_rng(5)
+    perm = rng.permutation(base.n_vertices)
+    inv = np.argsort(perm)
+    F = inv[base.faces][rng.permutation(base.n_faces)]
+    F = np.array([np.roll(f, int(rng.integers(4))) for f in F])
+    p = tmp_path / "shuffled.obj"
+    solver.write(CMesh(base.vertices[perm], F, base.normals[perm]), p)  # type: ignore[index]
+    m = solver.read(p)
+    assert m.lattice is not None
+    assert sorted(len(s.vertices) for s in m.strips) == sorted(len(s.vertices) for s in base.strips)
+    # each strip maps to a strip of the original mesh (as a vertex set)
+    orig = {frozenset(s.vertices.tolist()) for s in base.strips}
+    assert {frozenset(perm[s.vertices].tolist()) for s in m.strips} == orig
+    assert m.diagonal_mesh(0).n_faces + m.diagonal_mesh(1).n_faces == len(m.interior_vertices)
+    assert solver.check(m).is_cmesh
