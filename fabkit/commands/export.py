@@ -10,7 +10,11 @@ import argparse
 import importlib
 
 #: exporter modules, in the order ``fabkit export -h`` lists them.
-EXPORTERS: tuple[str, ...] = ("fabkit.commands.export_panels",)
+EXPORTERS: tuple[str, ...] = (
+    "fabkit.commands.export_strips",
+    "fabkit.commands.export_hinges",
+    "fabkit.commands.export_panels",
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,0 +1,126 @@
+"""``fabkit export strips MESH --out DIR ...``: strip DXFs, hinges.json and assembly data."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+import solver
+
+from ..cli import add_quiet
+from ..strips import HINGE_STYLES, FabricationError, Options
+
+log = logging.getLogger(__name__)
+
+
+def add_layout_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``export strips`` and ``export hinges`` (they decide the stations)."""
+    p.add_argument("--width", type=float, help="strip width 2*delta in mm (default 0.5 l)")
+    p.add_argument(
+        "--margin", type=float, help="end margin beyond the end nodes, mm (default 0.5 l)"
+    )
+    p.add_argument("--kerf", type=float, default=0.0, help="laser kerf k, mm (default 0)")
+    p.add_argument("--sheet", default="600x400", help="sheet size WxH in mm (default 600x400)")
+    p.add_argument("--spacing", type=float, default=5.0, help="gap between parts, mm (default 5)")
+    p.add_argument(
+        "--hinge",
+        choices=HINGE_STYLES,
+        default="score",
+        help="hinge feature: pin holes, interlocking slots or score lines (default score, "
+        "for paper models)",
+    )
+    p.add_argument("--hole-diameter", type=float, default=2.0, help="pin hole diameter, mm")
+    p.add_argument("--thickness", type=float, default=0.3, help="material thickness, mm")
+    p.add_argument("--slot-width", type=float, help="slot width, mm (default thickness + 0.1 mm)")
+    p.add_argument(
+        "--min-edge-distance",
+        type=float,
+        default=1.0,
+        help="smallest material between a hole and the strip edge, mm (default 1)",
+    )
+    p.add_argument("--overlap", type=float, help="overlap of a split joint, mm (default 0.5 l)")
+    p.add_argument(
+        "--no-split",
+        action="store_true",
+        help="refuse strips longer than a sheet instead of splitting them at a hinge",
+    )
+    p.add_argument("--glued", type=int, default=0, help="hex meshes: glued edge direction 0-2")
+    p.add_argument("--per-strip", action="store_true", help="one DXF per strip instead of sheets")
+    p.add_argument("--force", action="store_true", help="cut a mesh that is not a C-mesh")
+    p.add_argument("--tol", type=float, default=1e-6, help="C-mesh tolerance relative to l")
+
+
+def options_from(args: argparse.Namespace) -> Options:
+    return Options(
+        width=args.width,
+        margin=args.margin,
+        kerf=args.kerf,
+        hinge=args.hinge,
+        hole_diameter=args.hole_diameter,
+        thickness=args.thickness,
+        slot_width=args.slot_width,
+        min_edge_distance=args.min_edge_distance,
+        label_height=getattr(args, "label_height", None),
+        labels=not getattr(args, "no_labels", False),
+        overlap=args.overlap,
+        glued=args.glued,
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "strips",
+        help="laser-cut strip DXFs (one per sheet), hinges.json and the assembly sheet",
+        description="Unroll every strip into its collapsed flat shape (Def. 2.2), add hinge "
+        "features and labels, nest the strips onto sheets and write sheet-NNN.dxf (R2010, mm; "
+        "layers CUT, SCORE, ENGRAVE) with SVG/PNG previews, hinges.json, assembly.json and "
+        "assembly.md into DIR.",
+    )
+    p.add_argument("mesh", help="input C-mesh (.cmesh.json, .obj or .ply)")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
+    add_layout_options(p)
+    p.add_argument("--label-height", type=float, help="engraved label height, mm (default width/4)")
+    p.add_argument("--no-labels", action="store_true", help="no engraved labels")
+    p.add_argument("--no-preview", action="store_true", help="no SVG/PNG previews")
+    p.add_argument(
+        "--colors",
+        help="layer colours LAYER=ACI:RRGGBB,... (default CUT=1:ff0000,SCORE=5:0000ff,"
+        "ENGRAVE=7:000000)",
+    )
+    add_quiet(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..assembly import export_strips
+    from ..dxf import parse_colors
+    from ..nesting import parse_sheet
+
+    sheet = parse_sheet(args.sheet)
+    colors = parse_colors(args.colors)
+    opt = options_from(args)
+    mesh = solver.read(args.mesh)
+    try:
+        res = export_strips(
+            mesh,
+            args.out,
+            opt,
+            sheet=sheet,
+            spacing=args.spacing,
+            per_strip=args.per_strip,
+            split=not args.no_split,
+            force=args.force,
+            tol=args.tol,
+            colors=colors,
+            previews=not args.no_preview,
+            source=args.mesh,
+        )
+    except FabricationError as exc:
+        raise FabricationError(f"{args.mesh}: {exc}") from None
+    a = res.assembly
+    print(
+        f"{args.out}: {a['strips']} strips, {a['pieces']} pieces on {a['sheet_count']} "
+        f"{'files' if args.per_strip else 'sheets'} (usage {a['sheet_usage_percent']}%), "
+        f"{a['hinges']} hinges ({args.hinge}), cut length {a['total_cut_length'] / 1000:.3f} m"
+    )
+    return 0
