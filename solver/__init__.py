@@ -33,3 +33,60 @@ __all__ = [
     "read",
     "write",
 ]
+
+# the optimiser (issue 3): terms, Levenberg-Marquardt, presets and the paper's constructions
+from .energies import (  # noqa: E402
+    CAngle,
+    CLen,
+    CNorm,
+    Fair,
+    LengthRatio,
+    Pos,
+    Prox,
+    Schedule,
+    Stiff,
+    Term,
+    Twist,
+    ZeroTorsion,
+)
+from .lm import SolveResult, solve  # noqa: E402
+from .presets import (  # noqa: E402
+    brickwall_fit,
+    diagonal_hex,
+    diagonal_hex_cmesh,
+    make_cmesh,
+    pipe_cmesh,
+    split_hex_cmesh,
+    trefoil_hex,
+    vertex_split,
+)
+from .proximity import TriangleMesh, read_reference  # noqa: E402
+from .variables import Variables  # noqa: E402
+
+__all__ += [
+    "CAngle",
+    "CLen",
+    "CNorm",
+    "Fair",
+    "LengthRatio",
+    "Pos",
+    "Prox",
+    "Schedule",
+    "SolveResult",
+    "Stiff",
+    "Term",
+    "TriangleMesh",
+    "Twist",
+    "Variables",
+    "ZeroTorsion",
+    "brickwall_fit",
+    "diagonal_hex",
+    "diagonal_hex_cmesh",
+    "make_cmesh",
+    "pipe_cmesh",
+    "read_reference",
+    "solve",
+    "split_hex_cmesh",
+    "trefoil_hex",
+    "vertex_split",
+]

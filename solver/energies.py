@@ -193,7 +193,7 @@ class Term:
     """Base class: a named, weighted residual block."""
 
     weight: Weight = 1.0
-    name: str = ""
+    name: str = field(default="", kw_only=True)
     constraint = False
 
     def __post_init__(self) -> None:

@@ -48,6 +48,8 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 STATUS_MESSAGES: dict[int, str] = {
+    -4: "the mesh collapsed (the edge length went to 0): fix the length (fix_length) or add "
+    "proximity or position terms to anchor the scale",
     -3: "the linear systems could not be solved (the damping grew without bound)",
     -2: "numerical failure: residuals became NaN or infinite",
     -1: "stopped by the callback",
@@ -265,24 +267,76 @@ class NormalEquations:
 
 
 class LinearSolver:
-    """Solves ``(A + mu I) h = b`` for the fixed pattern, reusing the symbolic analysis."""
+    """Solves ``(A + mu I) h = b`` for the fixed pattern, reusing analysis and factors.
 
-    def __init__(self, ne: NormalEquations, method: str = "qdldl") -> None:
+    ``qdldl``: the AMD ordering and symbolic analysis happen at the first
+    factorisation; later factorisations call ``update`` (numeric only). With
+    ``reuse=True`` the last numeric factor also preconditions conjugate
+    gradients on the next systems (J changes little between LM iterations);
+    a new factorisation is made only when CG needs more than ``max_cg``
+    iterations to reach ``rtol``.
+    """
+
+    def __init__(
+        self, ne: NormalEquations, method: str = "qdldl", reuse: bool = False, max_cg: int = 20
+    ) -> None:
         if method not in ("qdldl", "splu"):
             raise SolverError(f"`linear_solver` must be 'qdldl' or 'splu', got {method!r}")
         self.ne = ne
         self.method = method
+        self.reuse = reuse and method == "qdldl"
+        self.max_cg = max_cg
         self._qd: Any = None
         self.factorisations = 0
+        self.cg_iterations = 0
 
-    def solve(self, data: FloatArray, mu: float, b: FloatArray) -> FloatArray:
+    def _pcg(
+        self, A: sp.csc_matrix, dvec: FloatArray, b: FloatArray, rtol: float
+    ) -> FloatArray | None:
+        """Preconditioned CG with the stale factor; None if it does not converge in time."""
+        AT = A.T
+
+        def mv(v: FloatArray) -> FloatArray:
+            return np.asarray(A @ v + AT @ v - dvec * v)
+
+        bn = float(np.linalg.norm(b))
+        if bn == 0.0:
+            return np.zeros_like(b)
+        x = np.asarray(self._qd.solve(b), dtype=np.float64)
+        r = b - mv(x)
+        for _ in range(self.max_cg):
+            if float(np.linalg.norm(r)) <= rtol * bn:
+                return x
+            z = np.asarray(self._qd.solve(r), dtype=np.float64)
+            if _ == 0:
+                p = z
+                rz = float(np.dot(r, z))
+            else:
+                rz_new = float(np.dot(r, z))
+                p = z + (rz_new / rz) * p
+                rz = rz_new
+            Ap = mv(p)
+            pAp = float(np.dot(p, Ap))
+            if not pAp > 0:
+                return None
+            a = rz / pAp
+            x = x + a * p
+            r = r - a * Ap
+            self.cg_iterations += 1
+        return x if float(np.linalg.norm(r)) <= rtol * bn else None
+
+    def solve(self, data: FloatArray, mu: float, b: FloatArray, rtol: float = 1e-2) -> FloatArray:
         d = data.copy()
         d[self.ne.diag] += mu
         A = self.ne.matrix(d)
-        self.factorisations += 1
         if self.method == "qdldl":
             import qdldl
 
+            if self.reuse and self._qd is not None:
+                h = self._pcg(A, d[self.ne.diag], b, rtol)
+                if h is not None and np.all(np.isfinite(h)):
+                    return h
+            self.factorisations += 1
             if self._qd is None:
                 self._qd = qdldl.Solver(A, upper=True)
             else:
@@ -290,6 +344,7 @@ class LinearSolver:
             return np.asarray(self._qd.solve(b), dtype=np.float64)
         from scipy.sparse.linalg import splu
 
+        self.factorisations += 1
         full = (A + sp.triu(A, k=1).T).tocsc()
         lu = splu(
             full,
@@ -344,6 +399,8 @@ class SolveResult:
     time_s: float
     history: tuple[dict[str, float], ...]
     problem: Problem = field(repr=False)
+    factorisations: int = 0
+    cg_iterations: int = 0
 
     def get(self, name: str) -> FloatArray:
         """Block ``name`` in mesh units (``X``, ``l`` in the mesh's unit, ``kappa`` in 1/unit)."""
@@ -384,6 +441,8 @@ class SolveResult:
             "success": self.success,
             "iterations": self.nit,
             "evaluations": self.nfev,
+            "factorisations": self.factorisations,
+            "cg_iterations": self.cg_iterations,
             "time_s": self.time_s,
             "cost": self.cost,
             "max_violation": self.max_violation,
@@ -406,7 +465,8 @@ class SolveResult:
         ls = ", ".join(f"{v:.6g}" for v in self.length)
         return (
             f"status {self.status}: {self.message}\n"
-            f"  {self.nit} iterations, {self.nfev} evaluations, {self.time_s:.3f} s\n"
+            f"  {self.nit} iterations, {self.nfev} evaluations, {self.factorisations} "
+            f"factorisations, {self.cg_iterations} CG iterations, {self.time_s:.3f} s\n"
             f"  cost {self.cost:.3e}, max constraint violation {self.max_violation:.3e}\n"
             f"  l = {ls} {u}, R = {R} {u}\n"
             + "\n".join(
@@ -434,9 +494,10 @@ def solve(
     ftol: float = 1e-15,
     xtol: float = 1e-15,
     gtol: float = 1e-16,
-    mu0: float = 1e-6,
+    mu0: float = 1e-10,
     callback: Callback | None = None,
     linear_solver: str = "qdldl",
+    reuse_factor: bool = False,
 ) -> SolveResult:
     """Optimise ``mesh`` for ``terms`` by sparse Levenberg-Marquardt (§2.1).
 
@@ -465,6 +526,9 @@ def solve(
         Called with an intermediate :class:`SolveResult` after every iteration;
         raising ``StopIteration`` stops with status -1.
     linear_solver : "qdldl" or "splu"
+    reuse_factor : bool
+        Precondition CG with the previous factorisation and refactor only when
+        CG stalls (qdldl only); False factors every system.
 
     Returns
     -------
@@ -487,7 +551,9 @@ def solve(
         edge_classes=edge_classes,
         fixed_vertices=fixed_vertices,
     )
-    return _lm(prob, max_iter, ctol, ftol, xtol, gtol, mu0, callback, linear_solver, t0)
+    return _lm(
+        prob, max_iter, ctol, ftol, xtol, gtol, mu0, callback, linear_solver, reuse_factor, t0
+    )
 
 
 def _lm(
@@ -500,13 +566,14 @@ def _lm(
     mu0: float,
     callback: Callback | None,
     linear_solver: str,
+    reuse_factor: bool,
     t0: float,
 ) -> SolveResult:
     vars_ = prob.vars
     res = prob.residuals
     free = vars_.free
     ne = NormalEquations(res, vars_)
-    lin = LinearSolver(ne, linear_solver)
+    lin = LinearSolver(ne, linear_solver, reuse=reuse_factor)
     log.debug(
         "LM: %d variables (%d free), %d residuals, nnz(J^T J upper) = %d",
         vars_.size,
@@ -564,6 +631,8 @@ def _lm(
             time_s=time.perf_counter() - t0,
             history=tuple(history),
             problem=prob,
+            factorisations=lin.factorisations,
+            cg_iterations=lin.cg_iterations,
         )
 
     def evaluate(xx: FloatArray) -> list[tuple[FloatArray, FloatArray]]:
@@ -680,6 +749,9 @@ def _lm(
     final_mv = max_viol(blocks) if blocks else math.inf
     if status in (2, 3, 4) and final_mv > ctol:
         status = 5
+    l_end = vars_.get(x, "l")
+    if np.any(l_end < 1e-3 * vars_.get(vars_.x0, "l")):
+        status = -4  # every constraint vanishes trivially when the whole mesh shrinks to a point
     message = STATUS_MESSAGES[status]
     if status == 5:
         message += f"; max violation {final_mv:.3e} > ctol {ctol:g}"

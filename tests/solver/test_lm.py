@@ -1,0 +1,196 @@
+"""Levenberg-Marquardt: convergence to exact C-meshes, fixed globals, statuses, callback."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import solver
+from solver.energies import CAngle, CLen, CNorm, Context, Fair, Prox, Residual, Schedule, Term
+from solver.errors import MeshError, SolverError
+from solver.proximity import triangulate
+
+
+def _perturb(
+    mesh: solver.CMesh, seed: int = 0, pos: float = 0.01, nrm: float = 0.02
+) -> solver.CMesh:
+    rng = np.random.default_rng(seed)
+    l = float(
+        np.linalg.norm(
+            mesh.vertices[mesh.edges[:, 1]] - mesh.vertices[mesh.edges[:, 0]], axis=1
+        ).mean()
+    )
+    V = mesh.vertices + rng.normal(size=mesh.vertices.shape) * pos * l
+    N = mesh.normals + rng.normal(size=mesh.normals.shape) * nrm
+    return mesh.with_vertices(V).with_normals(N)
+
+
+def _violations(mesh: solver.CMesh, l: float, R: float | None) -> tuple[float, float, float]:
+    """max |c_len| / l^2, |c_angle| / l, |c_norm| measured on the output mesh."""
+    V, N, E = mesh.vertices, mesh.normals, mesh.edges
+    d = V[E[:, 1]] - V[E[:, 0]]
+    clen = np.abs(np.einsum("ij,ij->i", d, d) - l * l).max() / l**2
+    target = 0.0 if R is None else l * l / (2 * R)
+    a = np.concatenate(
+        [np.einsum("ij,ij->i", d, N[E[:, 0]]), -np.einsum("ij,ij->i", d, N[E[:, 1]])]
+    )
+    cang = np.abs(np.abs(a) - target).max() / l
+    cnorm = np.abs(np.einsum("ij,ij->i", N, N) - 1).max()
+    return float(clen), float(cang), float(cnorm)
+
+
+@pytest.fixture(scope="module")
+def demo725() -> solver.CMesh:
+    return solver.demo_mesh(25, 29)
+
+
+def test_perturbed_cmesh_converges_to_machine_precision(demo725: solver.CMesh) -> None:
+    m = _perturb(demo725)
+    res = solver.solve(m)
+    assert res.success and res.status == 1
+    assert res.max_violation <= 1e-10
+    out = res.mesh
+    met = solver.check(out, tol=1e-8)
+    assert met.is_cmesh and met.collapse == "circle"
+    (l,) = res.length
+    R = res.radius
+    assert R is not None
+    # independent measurement on the written mesh (normals re-normalised)
+    clen, cang, cnorm = _violations(out, l, R)
+    assert max(clen, cang, cnorm) <= 1e-9
+    # the solution stays near the exact mesh it was perturbed from
+    R0 = demo725.metadata["construction"]["radius"]
+    assert l == pytest.approx(20.0, rel=0.01)
+    assert R == pytest.approx(R0, rel=0.02)
+    assert out.metadata["solve"]["iterations"] == res.nit
+    assert set(res.costs) == {"len", "norm", "angle"}
+
+
+def test_fixed_length_and_radius() -> None:
+    m = solver.demo_mesh(10, 8)
+    R0 = m.metadata["construction"]["radius"]
+    res = solver.solve(_perturb(m, 1), fix_length=20.0, fix_radius=R0)
+    assert res.status == 1
+    assert res.length == (20.0,)
+    assert res.radius == pytest.approx(R0, rel=1e-12)
+    clen, cang, cnorm = _violations(res.mesh, 20.0, R0)
+    assert max(clen, cang, cnorm) <= 1e-9
+
+
+def test_straight_collapse_knet() -> None:
+    k = solver.knet(12, 10, length=20.0, step=0.1)
+    res = solver.solve(_perturb(k, 2), fix_radius=math.inf)
+    assert res.status == 1 and res.radius is None
+    met = solver.check(res.mesh, tol=1e-8)
+    assert met.is_cmesh and met.collapse == "straight"
+
+
+def test_input_without_normals_is_accepted() -> None:
+    m = solver.demo_mesh(10, 8)
+    bare = solver.CMesh(_perturb(m, 3).vertices, m.faces)
+    res = solver.solve(bare)
+    assert res.success
+    assert res.problem.normals_estimated
+    assert solver.check(res.mesh, tol=1e-8).is_cmesh
+
+
+def test_fixed_length_contradicting_fixed_vertices() -> None:
+    m = solver.demo_mesh(6, 5)
+    e = m.edges[0]
+    d = float(np.linalg.norm(m.vertices[e[1]] - m.vertices[e[0]]))
+    res = solver.solve(m, fixed_vertices=e, fix_length=2 * d, max_iter=200)
+    assert not res.success
+    assert res.status == 5
+    assert "cannot all be met" in res.message
+    assert res.max_violation > 1e-3
+
+
+def test_solvers_agree_and_are_deterministic() -> None:
+    m = _perturb(solver.demo_mesh(8, 7), 4)
+    a = solver.solve(m)
+    b = solver.solve(m)
+    c = solver.solve(m, linear_solver="splu")
+    np.testing.assert_array_equal(a.x, b.x)
+    assert c.status == 1
+    np.testing.assert_allclose(a.x, c.x, atol=1e-8)
+
+
+def test_callback_stops_cleanly() -> None:
+    m = _perturb(solver.demo_mesh(8, 7), 5)
+    seen: list[float] = []
+
+    def cb(r: solver.SolveResult) -> None:
+        seen.append(r.cost)
+        if len(seen) == 2:
+            raise StopIteration
+
+    res = solver.solve(m, callback=cb)
+    assert res.status == -1 and not res.success
+    assert res.nit == 2
+    assert seen[1] < seen[0]
+
+
+class _NaNAfter(Term):
+    """A test term whose residual becomes NaN once x moves."""
+
+    def bind(self, ctx: Context) -> Residual:
+        iN = ctx.vars.index("N")
+        x0 = ctx.vars.x0.copy()
+
+        def evaluate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            moved = not np.array_equal(x, x0)
+            r = np.full(len(iN), np.nan if moved else 0.0)
+            return r, np.ones((len(iN), 1))
+
+        return self._residual(iN[:, :1].copy(), evaluate)
+
+
+def test_nan_residuals_end_with_a_status() -> None:
+    m = _perturb(solver.demo_mesh(6, 5), 6)
+    res = solver.solve(m, [CLen(), CNorm(), CAngle(), _NaNAfter(1.0, name="nan")], max_iter=5)
+    assert not res.success
+    assert res.status in (-3, 3, 5)  # every step is rejected: no finite decrease exists
+    assert np.all(np.isfinite(res.x))
+
+
+def test_nan_input_is_rejected_at_the_boundary() -> None:
+    m = solver.demo_mesh(6, 5)
+    V = m.vertices.copy()
+    V[3, 1] = np.nan
+    with pytest.raises(MeshError, match="non-finite"):
+        solver.CMesh(V, m.faces, m.normals)
+    with pytest.raises(SolverError):
+        solver.solve(m, max_iter=-1)
+    with pytest.raises(SolverError):
+        solver.solve(m, fix_length=-3.0)
+
+
+def test_schedule_decays_to_zero_and_prox_follows_reference() -> None:
+    m = solver.demo_mesh(10, 8)
+    ref = triangulate(m.vertices + 0.5 * np.asarray(m.normals), m.faces)
+    sched = Schedule(0.1, 0.0, iterations=6)
+    res = solver.solve(_perturb(m, 7), [CLen(), CNorm(), CAngle(), Prox(sched, ref), Fair(sched)])
+    assert res.status == 1
+    assert res.weights["prox"] == 0.0 and res.weights["fair"] == 0.0
+    assert res.nit >= 6
+    assert solver.check(res.mesh, tol=1e-8).is_cmesh
+
+
+def test_flat_fair_solution_is_a_planar_cmesh() -> None:
+    m = _perturb(solver.demo_mesh(8, 7), 8)
+    res = solver.solve(m, [CLen(), CNorm(), CAngle(), Fair(1.0)], max_iter=300)
+    # fairness with constant weight flattens the mesh into a planar square grid (R = inf),
+    # which is a C-mesh with straight polylines: every residual vanishes
+    assert res.success and res.radius is None or res.radius > 1e6
+    assert res.costs["fair"] < 1e-20
+
+
+def test_collapse_is_detected() -> None:
+    init = solver.pipe(12, 10, length=20, radius=75, angle=15, spine="trefoil", spine_length=1500)
+    hexm = solver.brickwall(init)
+    res = solver.solve(hexm, [CLen(), CNorm(), CAngle(), Fair(Schedule(0.01, 0.0, 20))])
+    # hex fairness shrinks this mesh to a point, where every constraint vanishes with l -> 0
+    assert res.status == -4 and not res.success
+    assert "collapsed" in res.message
