@@ -29,6 +29,7 @@ COMMANDS: tuple[str, ...] = (
     "fabkit.commands.demo",
     "fabkit.commands.generate",
     "fabkit.commands.check",
+    "fabkit.commands.solve",
     "fabkit.commands.convert",
     "fabkit.commands.export",
 )
