@@ -1,0 +1,160 @@
+"""``fabkit scan simulate`` and ``fabkit scan analyze``, contributed by entry point.
+
+``fabkit`` never imports ``scans``: pyproject.toml declares
+``scan = "scans.cli:register"`` in the group ``fabkit.commands``, and
+``fabkit.cli`` calls :func:`register` with its subparsers. Expected failures
+raise :class:`solver.FabkitError` (one line ``error: ...``, exit 2); a scan that
+does not match its design ends with exit code 1 and no files written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import solver
+
+from .errors import RegistrationError
+
+
+def _add_quiet(p: argparse.ArgumentParser) -> None:
+    """``--quiet`` after the subcommand too (as ``fabkit.cli.add_quiet``, not imported)."""
+    p.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="only warnings and errors; no progress bars",
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``scan`` with its sub-subcommands ``simulate`` and ``analyze``."""
+    p = sub.add_parser(
+        "scan",
+        help="simulate and analyse 3D scans of built models (§6.2)",
+        description="Measure a built strip model from a 3D scan: register it to the design, "
+        "recover the as-built nodes, report edge-length and sphericity deviations.",
+    )
+    ss = p.add_subparsers(dest="scan_command", metavar="SCAN_COMMAND")
+    ss.required = True
+
+    s = ss.add_parser(
+        "simulate",
+        help="write a simulated scan of an as-built model with known deviations",
+        description="Sample an as-built model of DESIGN with known deviations (edge std/l, "
+        "sphericity std/l), add noise, outliers, holes and a random rigid motion; write the "
+        "scan as PLY and the truth (truth.json, same metrics as fabkit check) beside it.",
+    )
+    s.add_argument("design", help="design C-mesh (.cmesh.json, .obj, .ply), mm")
+    s.add_argument("-o", "--out", required=True, help="output scan (.ply)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument(
+        "--noise", type=float, default=0.0025, help="noise sigma relative to l (default 0.0025)"
+    )
+    s.add_argument(
+        "--outliers", type=float, default=0.01, help="fraction of outliers (default 0.01)"
+    )
+    s.add_argument("--holes", type=int, default=3, help="number of occlusion holes (default 3)")
+    s.add_argument("--units", choices=["mm", "m", "in"], default="mm", help="scan units")
+    s.add_argument("--points", type=int, default=200_000, help="surface points (default 200000)")
+    s.add_argument("--edge-std", type=float, default=0.009, help="as-built edge std/l")
+    s.add_argument("--sphericity-std", type=float, default=0.006, help="as-built sphericity std/l")
+    s.add_argument("--width", type=float, default=None, help="strip width W = 2 delta, mm")
+    s.add_argument("--surface", choices=["walls", "top"], default="walls", help="what is seen")
+    s.add_argument("--truth", default=None, help="truth file (default truth.json beside -o)")
+    _add_quiet(s)
+    s.set_defaults(func=run_simulate)
+
+    a = ss.add_parser(
+        "analyze",
+        help="register a scan to its design and report the as-built deviations",
+        description="Register SCAN (PLY, PCD, XYZ/CSV, STL, OBJ) to DESIGN, recover the "
+        "as-built nodes and write report.json, report.html, nodes.csv, edges.csv and "
+        "as_built.cmesh.json into --out. Exit 0 on success, 1 if the scan does not match the "
+        "design (nothing written), 2 on bad input.",
+    )
+    a.add_argument("scan", help="scan file")
+    a.add_argument("design", help="design C-mesh (.cmesh.json, .obj, .ply), mm")
+    a.add_argument("--out", required=True, help="output folder")
+    a.add_argument("--units", choices=["auto", "mm", "m", "in"], default="auto")
+    a.add_argument("--surface", choices=["walls", "top"], default="walls")
+    a.add_argument("--width", type=float, default=None, help="strip width W = 2 delta, mm")
+    a.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    a.add_argument("--json", action="store_true", help="print report.json on stdout")
+    a.add_argument("--min-fitness", type=float, default=0.5, help="registration failure threshold")
+    a.add_argument("--estimate-scale", action="store_true", help="estimate a residual scale")
+    _add_quiet(a)
+    a.set_defaults(func=run_analyze)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from .simulate import simulate, write_scan
+
+    design = solver.read(args.design)
+    out = Path(args.out)
+    if out.exists() and Path(args.design).exists() and out.samefile(args.design):
+        raise solver.FormatError(out, "refusing to overwrite the input file")
+    sim = simulate(
+        design,
+        seed=args.seed,
+        points=args.points,
+        noise=args.noise,
+        outliers=args.outliers,
+        holes=args.holes,
+        units=args.units,
+        surface=args.surface,
+        width=args.width,
+        edge_std=args.edge_std,
+        sphericity_std=args.sphericity_std,
+    )
+    p, t = write_scan(sim, out, args.truth)
+    m = sim.truth["metrics"]
+    print(
+        f"{p}: {len(sim.points)} points in {args.units}; truth {t}: edge std/l "
+        f"{m['edge_length']['std_rel']:.4f}, sphericity std/l {m['sphericity']['std_rel']:.4f}"
+    )
+    return 0
+
+
+def run_analyze(args: argparse.Namespace) -> int:
+    from .analyze import analyze
+    from .report import dumps
+
+    try:
+        rep = analyze(
+            args.scan,
+            args.design,
+            units=args.units,
+            surface=args.surface,
+            width=args.width,
+            seed=args.seed,
+            min_fitness=args.min_fitness,
+            estimate_scale=args.estimate_scale,
+        )
+    except RegistrationError as exc:
+        if args.json:
+            json.dump(
+                {"status": "failed", "message": str(exc), "registration": exc.registration},
+                sys.stdout,
+                indent=2,
+            )
+            sys.stdout.write("\n")
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    files = rep.write(args.out, inputs=(args.scan, args.design))
+    r = rep.to_dict()
+    if args.json:
+        sys.stdout.write(dumps(r))
+    else:
+        print(
+            f"{args.scan}: {r['status']}; nodes {r['nodes']['found']}/{r['nodes']['total']}; "
+            f"edge std/l {r['edge_length']['std_rel']:.4f}; sphericity std/l "
+            f"{r['sphericity']['std_rel']:.4f}; fitness {r['registration']['fitness']:.3f}"
+        )
+        for w in r["warnings"]:
+            print(f"warning: {w}", file=sys.stderr)
+        print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0

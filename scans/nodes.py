@@ -1,0 +1,332 @@
+"""Recovery of the as-built nodes and hinge directions from wall points (§2.1, §6.2).
+
+At a node v the walls of its incident edges meet along the hinge
+``v ± δ n(v)``. For each node, the scan points near the (registered) design
+hinge are split among the incident walls by their direction around the hinge;
+a robust plane is fitted to each wall, and
+
+* the hinge **direction** is the common direction of the wall planes (the
+  eigenvector of ``Σ m_k m_kᵀ`` with the smallest eigenvalue, m_k the plane
+  normals);
+* the hinge **line** passes through the least-squares intersection of the planes;
+* the node's **height** along the hinge is the middle of the walls' extent:
+  the wall band spans ``[-δ, δ]`` about the central line, so the midpoint of
+  its lower and upper edges (order statistics, corrected for the sample
+  spacing) is the node. ICP alone is weak in this direction (REFERENCE.md), so
+  the height comes from the extent, not from the registration. With
+  ``surface="top"`` only the upper edge is seen, and the node is that edge
+  minus δ (the top node ``v + δ n`` is that edge itself).
+
+Three passes: each re-assigns points and wall slopes using the nodes of the
+one before (slopes taken from the design pull the first pass towards it). A
+node with fewer than two usable walls, or with nearly parallel walls, is
+reported missing; it is never invented.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from solver import CMesh
+from solver.geometry import normalize
+from solver.progress import progress
+
+from .model import TOP_BAND, Surface
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class NodeFit:
+    """Recovered nodes (design frame, mm); NaN rows for missing nodes.
+
+    Attributes
+    ----------
+    positions : (n, 3) float64, central node v (NaN when missing).
+    directions : (n, 3) float64, unit hinge direction n(v) (NaN when missing).
+    found : (n,) bool
+    confidence : (n,) float64 in [0, 1] (0 when missing).
+    walls : (n,) int64, walls used at each node.
+    points : (n,) int64, scan points used.
+    residual : (n,) float64, robust rms distance of the points to their wall planes, mm.
+    extent : (n,) float64, measured strip width at the node over the design width.
+    reason : list of str, why a node is missing ("" when found).
+    """
+
+    positions: FloatArray
+    directions: FloatArray
+    found: NDArray[np.bool_]
+    confidence: FloatArray
+    walls: IntArray
+    points: IntArray
+    residual: FloatArray
+    extent: FloatArray
+    reason: list[str]
+
+
+def _incident(mesh: CMesh) -> list[IntArray]:
+    E = mesh.edges
+    n = mesh.n_vertices
+    ends = np.concatenate([E[:, 0], E[:, 1]])
+    eid = np.concatenate([np.arange(len(E)), np.arange(len(E))])
+    order = np.argsort(ends, kind="stable")
+    split = np.searchsorted(ends[order], np.arange(n + 1))
+    return [eid[order[split[i] : split[i + 1]]] for i in range(n)]
+
+
+def _plane(
+    X: FloatArray, iters: int = 3, floor: float = 0.0
+) -> tuple[FloatArray, float, FloatArray, float]:
+    """Robust least-squares plane: (normal, offset, inlier mask, robust sigma)."""
+    keep = np.ones(len(X), dtype=bool)
+    nrm = np.zeros(3)
+    off = 0.0
+    sig = 0.0
+    for _ in range(iters):
+        c = X[keep].mean(axis=0)
+        Q = X[keep] - c
+        _, vecs = np.linalg.eigh(Q.T @ Q)
+        nrm = vecs[:, 0]
+        off = float(nrm @ c)
+        r = X @ nrm - off
+        sig = max(1.4826 * float(np.median(np.abs(r[keep]))), floor)
+        new = np.abs(r) <= 3.0 * sig
+        if new.sum() < 3 or np.array_equal(new, keep):
+            break
+        keep = new
+    return nrm, off, keep, sig
+
+
+def _hinge_plane(
+    X: FloatArray, m: FloatArray, c0: FloatArray, d0: FloatArray, u_dir: FloatArray
+) -> tuple[FloatArray, float]:
+    """The wall's tangent plane at the guessed hinge, from a bilinear (twisted) fit.
+
+    A strip wall is a twisted quad, so its best-fit plane is turned about the
+    central line by the twist; fitting ``z = a + b u + c t + k u t`` in the
+    wall's frame (u away from the hinge, t along it, z across) and taking the
+    tangent plane at ``u = t = 0`` removes that bias from the hinge direction.
+    """
+    et = d0 - (d0 @ m) * m
+    et /= np.linalg.norm(et)
+    eu = np.cross(et, m)
+    if eu @ u_dir < 0:
+        eu = -eu
+    R = X - c0
+    u, t, z = R @ eu, R @ et, R @ m
+    A = np.column_stack([np.ones_like(u), u, t, u * t])
+    (a, b, c, _k), *_ = np.linalg.lstsq(A, z, rcond=None)
+    n = m - b * eu - c * et
+    n /= np.linalg.norm(n)
+    return n, float(n @ (c0 + a * m))
+
+
+def band_centre(h: FloatArray, delta: float, sigma: float, surface: Surface) -> float:
+    """Maximum-likelihood centre c of a strip band seen across the hinge.
+
+    ``walls``: the heights ``h`` are uniform on ``[c - δ, c + δ]`` blurred by
+    Gaussian noise ``sigma`` (known from the wall-plane residuals), plus 1 %
+    uniform clutter. Holes that cut the band in places do not bias it: points
+    are only required to lie inside the band, and the edges seen anywhere
+    pin it. ``top``: only the upper edge ``c + δ`` is sharp; the band is taken
+    to reach down to the lowest point.
+    """
+    from scipy.optimize import minimize_scalar
+    from scipy.special import log_ndtr, ndtr
+
+    s = max(sigma, 1e-6 * delta)
+    m = len(h)
+    j = 1 + int(0.005 * m)
+    hs = np.sort(h)
+    lo_h, hi_h = float(hs[j - 1]), float(hs[m - j])
+    eps = 0.01
+    span = max(hi_h - lo_h, delta) + 6 * s
+    if surface == "walls":
+        c0 = 0.5 * (lo_h + hi_h)
+
+        def nll(c: float) -> float:
+            p = (ndtr((c + delta - h) / s) - ndtr((c - delta - h) / s)) / (2 * delta)
+            return float(-np.sum(np.log((1 - eps) * p + eps / span)))
+
+    else:
+        c0 = hi_h - delta
+        lower = float(hs[0])
+
+        def nll(c: float) -> float:
+            top = c + delta
+            width = max(top - lower, 1e-9 * delta)
+            lp = log_ndtr((top - h) / s) - np.log(width)
+            p = np.exp(lp)
+            return float(-np.sum(np.log((1 - eps) * p + eps / span)))
+
+    res = minimize_scalar(
+        nll,
+        bounds=(c0 - 0.5 * delta, c0 + 0.5 * delta),
+        method="bounded",
+        options={"xatol": 1e-5 * delta},
+    )
+    return float(res.x)
+
+
+def recover_nodes(
+    mesh: CMesh,
+    normals: FloatArray,
+    points: FloatArray,
+    *,
+    delta: float,
+    length: float,
+    surface: Surface = "walls",
+    radius: float = 0.3,
+    min_points: int = 15,
+    passes: int = 3,
+    min_angle_deg: float = 8.0,
+) -> NodeFit:
+    """Fit every node's hinge line and height from the scan ``points`` (design frame).
+
+    Parameters
+    ----------
+    mesh, normals : the design and its unit hinge directions (the first guess).
+    points : (k, 3) float64 registered scan points, mm.
+    delta : half the strip width, mm.
+    length : mean edge length l, mm.
+    radius : points up to ``radius * l`` from the hinge are used.
+    min_points : a wall needs this many points to count.
+    """
+    from scipy.spatial import cKDTree
+
+    V0 = mesh.vertices
+    E = mesh.edges
+    inc = _incident(mesh)
+    n = mesh.n_vertices
+    tree = cKDTree(points)
+    r_out = radius * length
+    r_in = 0.03 * length
+    min_sin2 = float(np.sin(np.radians(min_angle_deg) / 2) ** 2)
+    t_lo = -1.25 * delta if surface == "walls" else (1 - 2 * TOP_BAND - 0.25) * delta
+    t_hi = 1.25 * delta
+    pos = V0.copy()
+    dirs = normalize(np.asarray(normals, dtype=np.float64)).copy()
+    fit: NodeFit | None = None
+    for pas in range(passes):
+        plane_tol = (0.06 if pas == 0 else 0.03) * length
+        guess_pos = pos.copy()
+        guess_dir = dirs.copy()
+        if fit is not None:
+            miss = ~fit.found
+            guess_pos[miss] = V0[miss]
+            guess_dir[miss] = normals[miss]
+        reach = float(np.hypot(r_out, max(abs(t_lo), t_hi)))
+        near = tree.query_ball_point(guess_pos, reach)
+        P_out = np.full((n, 3), np.nan)
+        D_out = np.full((n, 3), np.nan)
+        conf = np.zeros(n)
+        walls = np.zeros(n, dtype=np.int64)
+        npts = np.zeros(n, dtype=np.int64)
+        resid = np.full(n, np.nan)
+        extent = np.full(n, np.nan)
+        reason = [""] * n
+        for v in progress(range(n), total=n, desc=f"nodes (pass {pas + 1})"):
+            idx = np.asarray(near[v], dtype=np.int64)
+            c0, d0 = guess_pos[v], guess_dir[v]
+            edges = inc[v]
+            if len(idx) < 2 * min_points:
+                reason[v] = f"only {len(idx)} scan points near the node"
+                continue
+            X = points[idx]
+            R = X - c0
+            t = R @ d0
+            Q = R - t[:, None] * d0
+            rho = np.linalg.norm(Q, axis=1)
+            sel = (t >= t_lo) & (t <= t_hi) & (rho <= r_out) & (rho >= r_in)
+            X, Q, rho = X[sel], Q[sel], rho[sel]
+            other = np.where(E[edges, 0] == v, E[edges, 1], E[edges, 0])
+            U = guess_pos[other] - c0
+            U = normalize(U - (U @ d0)[:, None] * d0)
+            cosang = (Q / rho[:, None]) @ U.T  # (p, walls)
+            best = np.argmax(cosang, axis=1)
+            # angular window: half the smallest gap between walls, at most 25 degrees
+            gaps = np.arccos(np.clip(U @ U.T, -1, 1))[~np.eye(len(U), dtype=bool)]
+            half = min(np.radians(25.0), 0.5 * float(gaps.min())) if len(gaps) else np.radians(25)
+            M = np.cross(d0, U)  # predicted wall-plane normals
+            dist = np.abs(np.einsum("pi,pi->p", Q, M[best]))
+            ok = (np.take_along_axis(cosang, best[:, None], 1)[:, 0] >= np.cos(half)) & (
+                dist <= plane_tol
+            )
+            fits = []
+            for k in range(len(edges)):
+                Xk = X[ok & (best == k)]
+                if len(Xk) < min_points:
+                    continue
+                nk, ck, keep, sig = _plane(Xk, floor=1e-4 * length)
+                if keep.sum() < min_points:
+                    continue
+                if nk @ M[k] < 0:
+                    nk = -nk
+                nk, ck = _hinge_plane(Xk[keep], nk, c0, d0, U[k])
+                fits.append((k, nk, ck, Xk[keep], sig))
+            if len(fits) < 2:
+                reason[v] = f"{len(fits)} wall(s) with at least {min_points} points"
+                continue
+            Nk = np.array([f[1] for f in fits])
+            w = np.array([len(f[3]) for f in fits], dtype=np.float64)
+            w = w / w.sum()
+            A = (Nk * w[:, None]).T @ Nk
+            lam, vecs = np.linalg.eigh(A)
+            if lam[1] < min_sin2:
+                reason[v] = "the walls at the node are nearly parallel"
+                continue
+            d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
+            mu = 1e-3
+            b = (Nk * (w * np.array([f[2] for f in fits]))[:, None]).sum(axis=0)
+            x0 = np.linalg.solve(A + mu * np.outer(d, d), b + mu * d * (d @ c0))
+            # height from the walls' extent
+            hs, tops, bots = [], [], []
+            for k, _nk, _ck, Xk, _sig in fits:
+                Rk = Xk - x0
+                tk = Rk @ d
+                uk = np.linalg.norm(Rk - tk[:, None] * d, axis=1)
+                wv = guess_pos[other[k]] - x0
+                wt = wv @ d
+                wu = np.linalg.norm(wv - wt * d)
+                h = np.sort(tk - (wt / wu) * uk)
+                hs.append(h)
+                j = 1 + int(0.005 * len(h))
+                tops.append(h[len(h) - j])
+                bots.append(h[j - 1])
+            sig_n = float(np.median([f[4] for f in fits]))
+            H = np.concatenate(hs)
+            centre = band_centre(H, delta, sig_n, surface)
+            T_, B_ = np.array(tops), np.array(bots)
+            if surface == "walls":
+                ext = float((np.max(T_) - np.min(B_)) / (2 * delta))
+                full = (T_ - B_) >= 1.7 * delta
+                spread = float(np.std(0.5 * (T_ + B_)[full])) if full.sum() > 1 else 0.0
+            else:
+                ext = 1.0
+                spread = float(np.std(T_)) if len(T_) > 1 else 0.0
+            P_out[v] = x0 + centre * d
+            D_out[v] = d
+            walls[v] = len(fits)
+            npts[v] = int(sum(len(f[3]) for f in fits))
+            sig = float(np.sqrt(np.mean([f[4] ** 2 for f in fits])))
+            resid[v] = sig
+            extent[v] = ext
+            full_frac = len(fits) / len(edges)
+            dens = min(1.0, min(len(f[3]) for f in fits) / (4.0 * min_points))
+            c_ext = 1.0 if surface == "top" else float(np.clip(1 - abs(ext - 1) / 0.15, 0, 1))
+            c_spread = float(np.exp(-((spread / (0.01 * length)) ** 2)))
+            conf[v] = full_frac * dens * max(c_ext, 0.2) * c_spread
+        found = np.isfinite(P_out).all(axis=1)
+        fit = NodeFit(P_out, D_out, found, conf, walls, npts, resid, extent, reason)
+        pos = np.where(found[:, None], P_out, V0)
+        dirs = np.where(found[:, None], D_out, normals)
+        log.info("node recovery pass %d: %d of %d nodes found", pas + 1, int(found.sum()), n)
+    assert fit is not None
+    return fit

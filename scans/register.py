@@ -1,0 +1,293 @@
+"""Registration of a scan to the design's strip model (Open3D, REFERENCE.md).
+
+Global: FPFH features on voxel-downsampled clouds, RANSAC feature matching
+from several seeds and the design's symmetric flips, each candidate refined
+by a short ICP; the best by fitness wins. Local: robust point-to-plane ICP
+(Tukey loss) against densely sampled design walls with exact wall normals,
+optionally followed by a scale estimate. The *ambiguity* is the fitness of the
+best candidate whose pose is clearly different from the winner (a symmetric
+flip that fits as well is a warning sign).
+
+All lengths are mm; the scan has been converted to mm before. ``transform``
+maps scan coordinates (mm) into the design frame: ``x_design = s R x + t``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Registration:
+    """The result of :func:`register`.
+
+    Attributes
+    ----------
+    transform : (4, 4) float64, scan (mm) to design; the scale is in the 3x3 block.
+    scale : float, 1.0 unless estimated.
+    fitness : fraction of scan points within ``tau`` of the design model.
+    rmse : RMS distance of those inliers, mm.
+    coverage : fraction of design samples within ``tau`` of a scan point.
+    ambiguity : fitness of the best clearly different pose (0 when none).
+    tau : inlier distance, mm.
+    voxel : voxel size of the global registration, mm.
+    candidates : the poses tried (fitness, rotation angle to the winner, source).
+    """
+
+    transform: FloatArray
+    scale: float
+    fitness: float
+    rmse: float
+    coverage: float
+    ambiguity: float
+    tau: float
+    voxel: float
+    candidates: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "fitness": self.fitness,
+            "rmse": self.rmse,
+            "scale": self.scale,
+            "transform": self.transform.tolist(),
+            "transform_doc": "maps scan coordinates (mm) to the design frame (mm)",
+            "coverage": self.coverage,
+            "ambiguity": self.ambiguity,
+            "tau": self.tau,
+            "voxel": self.voxel,
+            "candidates": self.candidates,
+        }
+
+
+def _cloud(P: FloatArray, N: FloatArray | None = None) -> Any:
+    import open3d
+
+    o3d: Any = open3d  # the bundled stubs are incomplete
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(P)))
+    if N is not None:
+        pc.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(N))
+    return pc
+
+
+def _fpfh(pc: Any, voxel: float) -> Any:
+    import open3d
+
+    o3d: Any = open3d  # the bundled stubs are incomplete
+
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+    return o3d.pipelines.registration.compute_fpfh_feature(
+        pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    )
+
+
+def rotation_angle_deg(R: FloatArray) -> float:
+    c = (np.trace(R[:3, :3]) - 1) / 2
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def evaluate(
+    tree: Any, P: FloatArray, T: FloatArray, tau: float
+) -> tuple[float, float, FloatArray]:
+    """Fitness and inlier RMSE of scan points ``P`` mapped by ``T`` against ``tree``."""
+    Q = P @ T[:3, :3].T + T[:3, 3]
+    d, _ = tree.query(Q, distance_upper_bound=tau)
+    inl = np.isfinite(d)
+    fit = float(inl.mean()) if len(d) else 0.0
+    rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else math.inf
+    return fit, rmse, d
+
+
+def _icp(src: Any, tgt: Any, T: FloatArray, dists: list[float], sigma: float, iters: int) -> Any:
+    import open3d
+
+    o3d: Any = open3d  # the bundled stubs are incomplete
+
+    reg = o3d.pipelines.registration
+    for d in dists:
+        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max(sigma, d / 3)))
+        res = reg.registration_icp(
+            src, tgt, d, T, est, reg.ICPConvergenceCriteria(max_iteration=iters)
+        )
+        T = np.asarray(res.transformation)
+    return T
+
+
+def _estimate_scale(
+    P: FloatArray, T: FloatArray, tree: Any, Dn: FloatArray, Dp: FloatArray, tau: float
+) -> FloatArray:
+    """Refine a similarity (scale, small rotation, translation) by point-to-plane Gauss-Newton."""
+    for _ in range(8):
+        Q = P @ T[:3, :3].T + T[:3, 3]
+        d, j = tree.query(Q, distance_upper_bound=tau)
+        ok = np.isfinite(d)
+        if ok.sum() < 100:
+            break
+        q, n, p = Q[ok], Dn[j[ok]], Dp[j[ok]]
+        c = q.mean(axis=0)
+        # r = <(1+k)(q-c) + c + w x (q-c) + dt - p, n>
+        qc = q - c
+        A = np.column_stack([np.einsum("ij,ij->i", qc, n), np.cross(qc, n), n])
+        b = -np.einsum("ij,ij->i", q - p, n)
+        r = np.abs(b)
+        s = max(1.4826 * float(np.median(r)), 1e-9)
+        w = np.where(r < 4.685 * s, (1 - (r / (4.685 * s)) ** 2) ** 2, 0.0)
+        x, *_ = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)
+        k, om, dt = x[0], x[1:4], x[4:]
+        th = float(np.linalg.norm(om))
+        Rm = np.eye(3)
+        if th > 0:
+            a = om / th
+            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+            Rm = np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+        S = np.eye(4)
+        S[:3, :3] = (1 + k) * Rm
+        S[:3, 3] = c + dt - S[:3, :3] @ c
+        T = S @ T
+        if abs(k) < 1e-7 and th < 1e-7 and np.linalg.norm(dt) < 1e-6:
+            break
+    return T
+
+
+def register(
+    scan: FloatArray,
+    design_points: FloatArray,
+    design_normals: FloatArray,
+    *,
+    length: float,
+    seed: int = 0,
+    seeds: int = 3,
+    voxel: float | None = None,
+    estimate_scale: bool = False,
+    icp_points: int = 100_000,
+    flips: bool = True,
+    ransac_iterations: int = 30_000,
+) -> Registration:
+    """Register ``scan`` (mm) to the design model sampled as ``design_points``.
+
+    Parameters
+    ----------
+    scan : (k, 3) float64, outliers already removed.
+    design_points, design_normals : (p, 3) float64 dense samples of the design
+        model and their exact wall normals.
+    length : mean edge length l of the design (sets voxel and inlier sizes).
+    seed, seeds : RANSAC is run ``seeds`` times, seeded ``seed, seed+1, ...``.
+    voxel : global registration voxel size (default l / 4).
+    estimate_scale : also estimate a residual scale after ICP.
+    icp_points : the fine ICP uses at most this many scan points.
+    flips : also try the winner composed with 180-degree turns about the
+        design's principal axes (symmetric flips).
+    """
+    import open3d
+
+    o3d: Any = open3d  # the bundled stubs are incomplete
+    from scipy.spatial import cKDTree
+
+    reg = o3d.pipelines.registration
+    v = float(voxel) if voxel is not None else length / 4
+    tau = 0.05 * length
+    rng = np.random.default_rng([seed, 7])
+
+    src_full = _cloud(scan)
+    src = src_full.voxel_down_sample(v)
+    tgt = _cloud(design_points).voxel_down_sample(v)
+    fs, ft = _fpfh(src, v), _fpfh(tgt, v)
+    tree = cKDTree(design_points)
+
+    # medium clouds judge and refine the candidates; the fine ones give the final pose
+    src_m = src_full.voxel_down_sample(length / 10)
+    tgt_m = _cloud(design_points, design_normals).voxel_down_sample(length / 10)
+    Pm = np.asarray(src_m.points)
+    if len(Pm) > 20_000:
+        Pm = Pm[np.sort(rng.choice(len(Pm), 20_000, replace=False))]
+        src_m = _cloud(Pm)
+    fine = src_full.voxel_down_sample(length / 40)
+    Pf = np.asarray(fine.points)
+    if len(Pf) > icp_points:
+        Pf = Pf[np.sort(rng.choice(len(Pf), icp_points, replace=False))]
+    fine_src = _cloud(Pf)
+    tgt_fine = _cloud(design_points, design_normals)
+
+    cands: list[tuple[FloatArray, str]] = []
+    for k in range(seeds):
+        o3d.utility.random.seed(int(seed + k))
+        res = reg.registration_ransac_based_on_feature_matching(
+            src,
+            tgt,
+            fs,
+            ft,
+            True,
+            1.5 * v,
+            reg.TransformationEstimationPointToPoint(False),
+            3,
+            [
+                reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                reg.CorrespondenceCheckerBasedOnDistance(1.5 * v),
+            ],
+            reg.RANSACConvergenceCriteria(ransac_iterations, 0.999),
+        )
+        cands.append((np.asarray(res.transformation).copy(), f"ransac seed {seed + k}"))
+
+    def refine(T: FloatArray) -> tuple[FloatArray, float]:
+        T = _icp(src, tgt, T, [2 * v, v], v / 2, 20)
+        T = _icp(src_m, tgt_m, T, [v / 2, v / 4], tau / 2, 15)
+        return T, evaluate(tree, Pm, T, tau)[0]
+
+    refined = [(*refine(T), name) for T, name in cands]
+    refined.sort(key=lambda r: -r[1])
+    if flips:
+        best = refined[0][0]
+        c = design_points.mean(axis=0)
+        _, _, axes = np.linalg.svd(design_points - c, full_matrices=False)
+        for i in range(3):
+            a = axes[i]
+            F = np.eye(4)
+            F[:3, :3] = 2 * np.outer(a, a) - np.eye(3)  # 180 degrees about axis a
+            F[:3, 3] = c - F[:3, :3] @ c
+            refined.append((*refine(F @ best), f"flip about design axis {i}"))
+        refined.sort(key=lambda r: -r[1])
+    T = refined[0][0]
+    # the final fine ICP with tighter thresholds
+    t0 = time.perf_counter()
+    T = _icp(fine_src, tgt_fine, T, [tau, tau / 2], tau / 4, 30)
+    log.debug("fine ICP %.2f s", time.perf_counter() - t0)
+    scale = 1.0
+    if estimate_scale:
+        T = _estimate_scale(Pf, T, tree, design_normals, design_points, tau)
+        scale = float(np.cbrt(np.linalg.det(T[:3, :3])))
+    fit, rmse, _ = evaluate(tree, Pf, T, tau)
+    # coverage: design samples near the scan
+    Q = Pf @ T[:3, :3].T + T[:3, 3]
+    dd, _ = cKDTree(Q).query(design_points[:: max(1, len(design_points) // 50_000)], k=1)
+    coverage = float(np.mean(dd < tau))
+    cand_info = []
+    amb = 0.0
+    best_T = refined[0][0]
+    for Tc, f, name in refined:
+        ang = rotation_angle_deg(Tc[:3, :3] @ best_T[:3, :3].T)
+        moved = float(np.linalg.norm((Tc - best_T)[:3, 3] + (Tc - best_T)[:3, :3] @ scan.mean(0)))
+        different = ang > 10.0 or moved > length
+        if different:
+            amb = max(amb, f)
+        cand_info.append(
+            {"source": name, "fitness": f, "angle_to_best_deg": ang, "different": different}
+        )
+    log.info(
+        "registration: fitness %.3f, rmse %.4f mm, coverage %.3f, ambiguity %.3f",
+        fit,
+        rmse,
+        coverage,
+        amb,
+    )
+    return Registration(T, scale, fit, rmse, coverage, amb, tau, v, cand_info)

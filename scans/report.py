@@ -1,0 +1,238 @@
+"""Writing a :class:`scans.analyze.ScanReport`: JSON, CSV, as-built mesh and a self-contained HTML.
+
+Pictures are drawn with matplotlib (Agg) and embedded as base64 PNGs, so the
+HTML file stands alone (no Open3D renderer: it needs EGL, REFERENCE.md).
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+import solver
+from solver import FormatError
+from solver.io import atomic_write
+
+if TYPE_CHECKING:
+    from .analyze import ScanReport
+
+
+def clean_json(x: Any) -> Any:
+    """NaN/inf become null so the file is strict JSON."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: clean_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [clean_json(v) for v in x]
+    if isinstance(x, np.generic):
+        return clean_json(x.item())
+    return x
+
+
+def dumps(report: dict[str, Any]) -> str:
+    return json.dumps(clean_json(report), indent=2, allow_nan=False) + "\n"
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with atomic_write(path) as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(list(rows[0]))
+        for r in rows:
+            w.writerow(
+                [
+                    ""
+                    if isinstance(v, float) and not math.isfinite(v)
+                    else f"{v:.9g}"
+                    if isinstance(v, float)
+                    else v
+                    for v in r.values()
+                ]
+            )
+
+
+def write_all(rep: ScanReport, out: Path, inputs: tuple[Path, ...] = ()) -> list[Path]:
+    """Write every output into ``out`` (created if needed); each file atomically."""
+    files = {
+        "json": out / "report.json",
+        "html": out / "report.html",
+        "nodes": out / "nodes.csv",
+        "edges": out / "edges.csv",
+        "as_built": out / "as_built.cmesh.json",
+    }
+    for f in files.values():
+        for p in inputs:
+            if f.exists() and p.exists() and f.samefile(p):
+                raise FormatError(f, "refusing to overwrite the input file")
+    out.mkdir(parents=True, exist_ok=True)
+    solver.write(rep.as_built, files["as_built"])
+    _write_csv(files["nodes"], rep.node_table)
+    _write_csv(files["edges"], rep.edge_table)
+    write_html(rep, files["html"])
+    with atomic_write(files["json"]) as fh:
+        fh.write(dumps(rep.report))
+    return list(files.values())
+
+
+def _png(fig: Any) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _frame(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = V.mean(axis=0)
+    _, _, vt = np.linalg.svd(V - c, full_matrices=False)
+    return c, vt[:2]
+
+
+def figures(rep: ScanReport) -> list[tuple[str, str]]:
+    """(caption, base64 PNG) pairs: histograms and deviation maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    r = rep.report
+    out: list[tuple[str, str]] = []
+    m = rep.metrics_arrays()
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.2))
+    ax[0].hist(m["edge_dev_rel"], bins=40, color="#4477aa")
+    ax[0].set_title(f"edge length (l - mean)/mean, std {r['edge_length']['std_rel']:.2e}")
+    ax[1].hist(m["sphericity_rel"], bins=40, color="#228833")
+    ax[1].set_title(f"sphericity / l, std {r['sphericity']['std_rel']:.2e}")
+    d = rep.distances
+    lim = float(np.quantile(np.abs(d), 0.99)) if len(d) else 1.0
+    ax[2].hist(np.clip(d, -lim, lim), bins=60, color="#aa3377")
+    ax[2].set_title(f"scan-to-design distance (mm), rms {r['distance']['rms']:.3g}")
+    out.append(("Histograms of the as-built deviations", _png(fig)))
+
+    V = rep.design.vertices
+    c, ax2 = _frame(V)
+    XY = (V - c) @ ax2.T
+    E = rep.design.edges
+    et = rep.edge_table
+    dev = np.array([row["dev_rel"] for row in et])
+    ok = np.isfinite(dev)
+    fig, axs = plt.subplots(1, 2, figsize=(13, 5.5))
+    vmax = float(np.nanmax(np.abs(dev))) if ok.any() else 1.0
+    lc = LineCollection(XY[E[ok]], array=dev[ok], cmap="coolwarm", linewidths=2.2)
+    lc.set_clim(-vmax, vmax)
+    axs[0].add_collection(lc)
+    axs[0].plot(*XY[E[~ok]].transpose(2, 0, 1).reshape(2, -1), color="#bbbbbb", lw=0.5)
+    fig.colorbar(lc, ax=axs[0], label="edge (l_built - l_design) / l_design")
+    axs[0].set_title("edge length vs design")
+    nt = rep.node_table
+    found = np.array([row["found"] for row in nt], dtype=bool)
+    disp = np.array([row["displacement"] for row in nt])
+    axs[1].add_collection(LineCollection(XY[E], colors="#cccccc", linewidths=0.6))
+    sc = axs[1].scatter(XY[found, 0], XY[found, 1], c=disp[found], cmap="viridis", s=18)
+    axs[1].scatter(XY[~found, 0], XY[~found, 1], marker="x", color="red", s=30, label="missing")
+    fig.colorbar(sc, ax=axs[1], label="node displacement (mm)")
+    axs[1].set_title("node displacement vs design (x: missing)")
+    if (~found).any():
+        axs[1].legend(loc="lower right")
+    for a in axs:
+        a.set_aspect("equal")
+        a.autoscale_view()
+        a.set_xticks([])
+        a.set_yticks([])
+    out.append(("Deviation maps on the design (projected on its best-fit plane)", _png(fig)))
+
+    P = rep.scan_points
+    if len(P):
+        sel = np.random.default_rng(0).choice(len(P), min(len(P), 40_000), replace=False)
+        Q = (P[sel] - c) @ ax2.T
+        fig, a = plt.subplots(figsize=(6.5, 5.5))
+        col = rep.scan_colors[sel] if rep.scan_colors is not None else "#555555"
+        a.scatter(Q[:, 0], Q[:, 1], s=0.3, c=col)
+        a.add_collection(LineCollection(XY[E], colors="#dd3333", linewidths=0.5))
+        a.set_aspect("equal")
+        a.set_title("registered scan (scan colours) and the design (red)")
+        a.set_xticks([])
+        a.set_yticks([])
+        out.append(("Registration", _png(fig)))
+    return out
+
+
+def _kv_table(d: dict[str, Any]) -> str:
+    rows = []
+    for k, v in d.items():
+        if isinstance(v, float):
+            v = f"{v:.6g}"
+        rows.append(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>")
+    return "<table>" + "".join(rows) + "</table>"
+
+
+def write_html(rep: ScanReport, path: Path) -> Path:
+    r = rep.report
+    figs = figures(rep)
+    reg = r["registration"]
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>fabkit scan report</title>",
+        "<style>body{font-family:sans-serif;margin:2em;max-width:1300px}"
+        "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #ccc;"
+        "padding:2px 6px;text-align:right;font-size:12px}th{background:#f4f4f4}"
+        ".warn{color:#a60}</style></head><body>",
+        "<h1>Scan analysis</h1>",
+        f"<p>scan <code>{html.escape(r['scan']['path'])}</code> against design "
+        f"<code>{html.escape(r['design']['path'])}</code>; status <b>{r['status']}</b>; "
+        f"all lengths in {r['units']} (scan units {r['scan_units']['name']}, "
+        f"{r['scan_units']['mode']}).</p>",
+    ]
+    for w in r["warnings"]:
+        parts.append(f"<p class='warn'>warning: {html.escape(w)}</p>")
+    parts.append("<h2>Summary</h2>")
+    summary = {
+        "nodes found": f"{r['nodes']['found']} / {r['nodes']['total']}",
+        "edge length mean": r["edge_length"]["mean"],
+        "edge length std / l": r["edge_length"]["std_rel"],
+        "edge length max dev / l": r["edge_length"]["max_dev_rel"],
+        "sphericity mean / l": r["sphericity"]["mean_rel"],
+        "sphericity std / l": r["sphericity"]["std_rel"],
+        "sphericity max / l": r["sphericity"]["max_rel"],
+        "angle std (deg)": r["angle"]["std_deg"],
+        "node displacement rms": r["nodes"]["displacement"]["rms"],
+        "distance mean / rms / p95 / max": (
+            f"{r['distance']['mean']:.4g} / {r['distance']['rms']:.4g} / "
+            f"{r['distance']['p95']:.4g} / {r['distance']['max']:.4g}"
+        ),
+        "registration fitness / rmse / scale": (
+            f"{reg['fitness']:.4f} / {reg['rmse']:.4g} / {reg['scale']:.6g}"
+        ),
+        "coverage / ambiguity": f"{reg['coverage']:.3f} / {reg['ambiguity']:.3f}",
+    }
+    parts.append(_kv_table(summary))
+    for cap, png in figs:
+        parts.append(f"<h2>{html.escape(cap)}</h2><img src='data:image/png;base64,{png}'>")
+    parts.append("<h2>Nodes</h2><table><tr>")
+    cols = ["node", "found", "confidence", "walls", "points", "displacement",
+            "displacement_normal", "residual", "extent", "reason"]  # fmt: skip
+    parts.append("".join(f"<th>{c}</th>" for c in cols) + "</tr>")
+    for row in rep.node_table:
+        cells = []
+        for c in cols:
+            v = row[c]
+            txt = (
+                ""
+                if isinstance(v, float) and not math.isfinite(v)
+                else (f"{v:.4g}" if isinstance(v, float) else str(v))
+            )
+            cells.append(f"<td>{html.escape(txt)}</td>")
+        parts.append("<tr>" + "".join(cells) + "</tr>")
+    parts.append("</table></body></html>\n")
+    with atomic_write(path) as fh:
+        fh.write("".join(parts))
+    return path
