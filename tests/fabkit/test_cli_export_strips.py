@@ -1,0 +1,169 @@
+"""``fabkit export strips`` / ``fabkit export hinges`` and the demo stage, end to end."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+import solver
+from fabkit.assembly import demo_stage
+from fabkit.cli import main
+
+
+@pytest.fixture(scope="module")
+def meshes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("meshes")
+    demo = solver.demo_mesh()
+    k = solver.knet(10, 6)
+    V = k.vertices.copy()
+    V[17] += 0.4
+    out = {
+        "demo": d / "demo.cmesh.json",
+        "knet": d / "knet.obj",
+        "hex": d / "hex.cmesh.json",
+        "bad": d / "bad.ply",
+    }
+    solver.write(demo, out["demo"])
+    solver.write(k, out["knet"])
+    solver.write(solver.brickwall(demo), out["hex"])
+    solver.write(k.with_vertices(V), out["bad"])
+    return out
+
+
+def test_export_strips_writes_everything(meshes: dict[str, Path], tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "export",
+            "strips",
+            str(meshes["demo"]),
+            "--out",
+            str(out),
+            "--hinge",
+            "hole",
+            "--kerf",
+            "0.1",
+            "--sheet",
+            "600x400",
+            "--spacing",
+            "4",
+            "--width",
+            "9",
+            "--hole-diameter",
+            "1.5",
+            "-q",
+        ]
+    )
+    assert rc == 0
+    assert "strips" in capsys.readouterr().out
+    names = {p.name for p in out.iterdir()}
+    assert {"hinges.json", "assembly.json", "assembly.md"} <= names
+    n = len([x for x in names if x.endswith(".dxf")])
+    assert n >= 1 and all(
+        f"sheet-{i:03d}.{e}" in names for i in range(1, n + 1) for e in ("svg", "png")
+    )
+    a = json.loads((out / "assembly.json").read_text())
+    assert a["strips"] == 32 and a["sheet_count"] == n
+    assert a["options"]["width"] == 9.0 and a["options"]["spacing"] == 4.0
+    assert a["hinges_by_type"] == {"hole": 240}
+    assert a["pieces"] == 32  # nothing split on 600 x 400
+    assert a["features"]["pin_holes"] == 2 * sum(s["nodes"] for s in a["schedule"])
+    assert 0 < a["sheet_usage_percent"] < 100 and a["total_cut_length"] > 0
+    h = json.loads((out / "hinges.json").read_text())
+    assert h["units"] == "mm" and len(h["hinges"]) == 240 and len(h["strips"]) == 32
+    md = (out / "assembly.md").read_text()
+    assert "total cut length" in md and "sheet usage" in md
+
+
+def test_per_strip_files(meshes: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "ps"
+    assert main(["export", "strips", str(meshes["knet"]), "-o", str(out), "--per-strip", "-q"]) == 0
+    dxfs = sorted(out.glob("strip-*.dxf"))
+    assert len(dxfs) == len(solver.read(meshes["knet"]).strips)
+    assert not list(out.glob("sheet-*"))
+
+
+def test_non_cmesh_refused_then_forced(meshes: dict[str, Path], tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "bad"
+    rc = main(["export", "strips", str(meshes["bad"]), "--out", str(out), "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert str(meshes["bad"]) in err[0] and "not a C-mesh" in err[0]
+    assert not out.exists() or not any(out.iterdir())  # nothing half-written
+    assert main(["export", "strips", str(meshes["bad"]), "--out", str(out), "--force", "-q"]) == 0
+    a = json.loads((out / "assembly.json").read_text())
+    h = json.loads((out / "hinges.json").read_text())
+    assert a["band"] == "polyline" and not a["mesh"]["is_cmesh"]
+    assert a["deviations"]["edge_length"]["max_dev_rel"] > 1e-3
+    assert h["deviations"]["is_cmesh"] is False
+    assert "not a C-mesh" in (out / "assembly.md").read_text()
+
+
+def test_too_long_strip_refused_with_its_name(
+    meshes: dict[str, Path], tmp_path: Path, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "long"
+    rc = main(
+        [
+            "export",
+            "strips",
+            str(meshes["demo"]),
+            "-o",
+            str(out),
+            "--sheet",
+            "300x200",
+            "--no-split",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "strip " in err and "does not fit" in err
+    assert not out.exists() or not any(out.iterdir())
+    assert (
+        main(["export", "strips", str(meshes["demo"]), "-o", str(out), "--sheet", "300x200", "-q"])
+        == 0
+    )
+    a = json.loads((out / "assembly.json").read_text())
+    assert a["pieces"] > a["strips"] and a["joints"]
+
+
+def test_bad_options_are_one_line_errors(meshes: dict[str, Path], tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    cases = [
+        (["--hinge", "hole", "--hole-diameter", "6"], "from the strip edge"),
+        (["--hinge", "slot", "--thickness", "1", "--slot-width", "0.5"], "material thickness"),
+        (["--sheet", "big"], "sheet size"),
+        (["--colors", "CUT=x"], "colour"),
+    ]
+    for extra, msg in cases:
+        rc = main(
+            ["export", "strips", str(meshes["demo"]), "-o", str(tmp_path / "o"), "-q", *extra]
+        )
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and msg in err[0], (extra, err)
+    assert not (tmp_path / "o").exists()
+
+
+def test_export_hinges_json_and_csv(meshes: dict[str, Path], tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    j, c = tmp_path / "h.json", tmp_path / "h.csv"
+    assert main(["export", "hinges", str(meshes["hex"]), "-o", str(j), "-q"]) == 0
+    assert main(["export", "hinges", str(meshes["hex"]), "-o", str(c), "-q"]) == 0
+    t = json.loads(j.read_text())
+    assert set(t) >= {"units", "hinges", "strips"}
+    rows = list(csv.DictReader(c.open()))
+    assert len(rows) == sum(len(h["strips"]) for h in t["hinges"])
+    assert {int(r["node"]) for r in rows} == {h["node"] for h in t["hinges"]}
+    capsys.readouterr()
+    assert main(["export", "hinges", str(meshes["hex"]), "-o", str(tmp_path / "h.txt")]) == 2
+    assert "json or .csv" in capsys.readouterr().err
+    src = meshes["demo"].read_bytes()
+    assert main(["export", "hinges", str(meshes["demo"]), "-o", str(meshes["demo"])]) == 2
+    assert meshes["demo"].read_bytes() == src
+
+
+def test_demo_stage(tmp_path: Path) -> None:
+    lines = demo_stage(tmp_path, solver.demo_mesh())
+    assert any("station spacing" in ln for ln in lines)
+    assert (tmp_path / "strips" / "assembly.md").exists()
+    assert list((tmp_path / "strips").glob("sheet-*.dxf"))
