@@ -89,7 +89,7 @@ def _ball(center: FloatArray, radius: float, axis: FloatArray) -> cq.Solid:
     return cq.Solid(BRepPrimAPI_MakeSphere(ax2, float(radius)).Solid())
 
 
-def _convex_solid(faces_pts: list[FloatArray]) -> cq.Solid:
+def _convex_solid(faces_pts: list[FloatArray], name: str) -> cq.Solid:
     """A solid from planar polygons ``(k, 3)`` given as the boundary of a convex body."""
     import cadquery as cq
     from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
@@ -106,17 +106,17 @@ def _convex_solid(faces_pts: list[FloatArray]) -> cq.Solid:
     sew.Perform()
     exp = TopExp_Explorer(sew.SewedShape(), TopAbs_SHELL)
     if not exp.More():
-        raise PanelError("could not sew the tool solid of a panel")
+        raise PanelError(f"panel {name}: could not sew its tool solid")
     shell = TopoDS.Shell_s(exp.Current())
     fix = ShapeFix_Solid()
     solid = fix.SolidFromShell(shell)  # oriented outward
     if not BRepCheck_Analyzer(solid).IsValid():
-        raise PanelError("the tool solid of a panel is not valid")
+        raise PanelError(f"panel {name}: its tool solid is not valid")
     return cq.Solid(solid)
 
 
 def _one_solid(shape: cq.Shape, what: str) -> cq.Solid:
-    """The single solid in ``shape`` (the one nearest ``near`` if several); checked."""
+    """The single solid in ``shape``, checked for validity."""
     import cadquery as cq
 
     solids = shape.Solids()
@@ -129,39 +129,117 @@ def _one_solid(shape: cq.Shape, what: str) -> cq.Solid:
 
 
 # ----------------------------------------------------------------------- solids
-def _hexahedron(
-    P: FloatArray, W: FloatArray, a: FloatArray, origin: FloatArray, lo: float, hi: float
-) -> cq.Solid:
-    """The tool bounded by the 4 corner lines ``P + t W`` and the levels lo, hi along a."""
-    h = np.einsum("ki,i->k", P - origin, a)
-    wa = W @ a
-    bot = P + ((lo - h) / wa)[:, None] * W
-    top = P + ((hi - h) / wa)[:, None] * W
-    faces = [bot[::-1], top]
+def _polyhedron(
+    normals: FloatArray, offsets: FloatArray, inside: FloatArray, name: str, size: float
+) -> tuple[cq.Solid, int]:
+    """The bounded convex tool ``{x : <n_i, x> <= d_i}`` as a solid; also its face count.
+
+    With a handful of planes the vertices are found exactly: every triple of planes
+    is solved and the points inside all half-spaces are kept. Whatever the
+    combinatorics (adjacent side planes may cross above or below the panel, a
+    plane may be redundant), the result is the exact convex region, and its faces
+    lie on the planes to round-off. A box of half-size ``size`` around ``inside``
+    keeps the region bounded; if the box bounds it, the panel's planes do not
+    close around it (a degenerate face of D) and PanelError is raised.
+    """
+    from itertools import combinations
+
+    n_given = len(normals)
+    A = np.asarray(normals, dtype=np.float64)
+    A = A / np.linalg.norm(A, axis=1, keepdims=True)
+    o = np.asarray(inside, dtype=np.float64)
+    bo = np.asarray(offsets, dtype=np.float64) / np.linalg.norm(normals, axis=1) - A @ o
+    A = np.vstack([A, np.eye(3), -np.eye(3)])
+    bo = np.r_[bo, np.full(6, float(size))]
+    scale = float(np.max(np.abs(bo))) or 1.0
+    tol = 1e-9 * scale
+    triples = np.array(list(combinations(range(len(A)), 3)))
+    M = A[triples]  # (T, 3, 3)
+    det = np.linalg.det(M)
+    ok = np.abs(det) > 1e-12
+    X = np.linalg.solve(M[ok], bo[triples[ok]][..., None])[..., 0]
+    X = X[np.all(X @ A.T <= bo + tol, axis=1)]
+    # merge the copies of a vertex where more than three planes meet
+    keep: list[FloatArray] = []
+    for x in X:
+        if all(np.linalg.norm(x - y) > 1e-7 * scale for y in keep):
+            keep.append(x)
+    if len(keep) < 4:
+        raise PanelError(f"panel {name}: its side planes leave no room for the panel")
+    V = np.array(keep)
+    polys = []
+    for i in range(len(A)):
+        on = np.flatnonzero(np.abs(V @ A[i] - bo[i]) < 1e-7 * scale)
+        if len(on) < 3:
+            continue
+        if i >= n_given:
+            raise PanelError(
+                f"panel {name} is degenerate: its side planes do not close around it (a sliver "
+                "face of D whose planes cross within the panel); use a smaller --thickness or "
+                "the other --diagonal"
+            )
+        P = V[on]
+        cen = P.mean(axis=0)
+        e1 = P[0] - cen
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(A[i], e1)
+        ang = np.arctan2((P - cen) @ e2, (P - cen) @ e1)
+        polys.append(P[np.argsort(ang)] + o)
+    return _convex_solid(polys, name), len(polys)
+
+
+def _inner_boundary(geo: PanelGeometry, f: int, rho: float, n: int = 9) -> FloatArray:
+    """Points ``(4 n, 3)`` on the boundary arcs of panel f on the sphere of radius rho."""
+    P, W = geo.line_point[f], geo.line_dir[f]
+    c = geo.centers[f]
+    u, d = geo.panel_planes(f)
+    X = line_sphere(P, W, np.broadcast_to(c, P.shape), rho)
+    pts = []
     for k in range(4):
-        k1 = (k + 1) % 4
-        faces.append(np.array([bot[k], bot[k1], top[k1], top[k]]))
-    return _convex_solid(faces)
+        m = c + (d[k] - u[k] @ c) * u[k]  # centre of the circle of arc k
+        r0, r1 = X[k] - m, X[(k + 1) % 4] - m
+        # rotate r0 towards r1 about the plane normal
+        axis = np.cross(r0, r1)
+        ang = math.atan2(float(np.linalg.norm(axis)), float(r0 @ r1))
+        if np.linalg.norm(axis) < 1e-15:
+            pts.append(X[k][None])
+            continue
+        axis /= np.linalg.norm(axis)
+        sv = np.linspace(0.0, ang, n)[:, None]
+        # Rodrigues rotation of r0 about `axis` (r0 is orthogonal to it)
+        pts.append(m + r0 * np.cos(sv) + np.cross(axis, r0) * np.sin(sv))
+    return np.concatenate(pts)
 
 
 def panel_solid(geo: PanelGeometry, f: int) -> cq.Solid:
     """The solid of panel f: a spherical shell piece bounded by the panel's side planes."""
-    P, W = geo.line_point[f], geo.line_dir[f]
     a = geo.axis[f]
+    u, d = geo.panel_planes(f)
     inner, outer = geo.radii
     t = geo.thickness
     name = panel_names(geo.n_panels)[f]
     if geo.radius is None:
-        origin = geo.mesh.vertices[geo.center_vertex[f]]
-        return _one_solid(_hexahedron(P, W, a, origin, inner, outer), f"panel {name}")
+        x0 = geo.mesh.vertices[geo.center_vertex[f]]
+        lo, hi, origin = inner, outer, x0
+    else:
+        origin = geo.centers[f]
+        # bottom: just below the lowest point of the inner face (on its boundary arcs);
+        # top: above the outer sphere, whose highest point along a is at radius `outer`
+        lo = float(np.min((_inner_boundary(geo, f, inner) - origin) @ a)) - 0.1 * t
+        hi = outer + 0.1 * t
+    normals = np.vstack([u, -a, a])
+    offsets = np.r_[d, -(a @ origin) - lo, a @ origin + hi]
+    inside = origin + a * (0.5 * (inner + outer) if geo.radius is not None else 0.5 * (lo + hi))
+    diam = float(np.max(np.linalg.norm(geo.corners[f] - geo.corners[f].mean(axis=0), axis=1)))
+    tool, n_faces = _polyhedron(normals, offsets, inside, name, 4 * (diam + t))
+    if n_faces < 6:
+        log.warning(
+            "panel %s: %d of its side planes do not bound it (a degenerate face of D)",
+            name, 6 - n_faces,
+        )  # fmt: skip
+    if geo.radius is None:
+        return _one_solid(tool, f"panel {name}")
     c = geo.centers[f]
-    # levels: the lowest point of the inner sphere over the corner lines, with margin
-    Xin = line_sphere(P, W, np.broadcast_to(c, P.shape), inner)
-    cosb = float(np.min((Xin - c) @ a) / inner)
-    beta = math.acos(min(1.0, cosb))
-    lo = inner * math.cos(min(1.5 * beta + 1e-3, math.pi / 3)) - t
-    hi = outer + t
-    tool = _hexahedron(P, W, a, c, lo, hi)
     piece = tool.intersect(_ball(c, outer, a)).cut(_ball(c, inner, a))
     return _one_solid(piece, f"panel {name}")
 
