@@ -32,6 +32,7 @@ Stage = Callable[[Path, CMesh], list[str]]
 #: fabkit's own stages, in order: (name, "module:function").
 STAGES: tuple[tuple[str, str], ...] = (
     ("mesh", "fabkit.demo:mesh_stage"),
+    ("solve", "fabkit.solve_demo:stage"),
     ("strips", "fabkit.assembly:demo_stage"),
     ("panels", "fabkit.panel_cad:demo_stage"),
 )

@@ -64,6 +64,10 @@ STATUS_MESSAGES: dict[int, str] = {
 }
 
 
+#: from this many free variables on, factorisations are reused as CG preconditioners
+REUSE_FROM = 60000
+
+
 # -------------------------------------------------------------------- problem
 @dataclass
 class Problem:
@@ -457,6 +461,9 @@ class SolveResult:
             "radius": self.radius,
             "units": self.problem.mesh.units,
             "normals_estimated": self.problem.normals_estimated,
+            "edge_classes": self.problem.edge_class.tolist()
+            if int(self.problem.edge_class.max(initial=0)) > 0
+            else None,
         }
 
     def summary(self) -> str:
@@ -497,7 +504,7 @@ def solve(
     mu0: float = 1e-10,
     callback: Callback | None = None,
     linear_solver: str = "qdldl",
-    reuse_factor: bool = False,
+    reuse_factor: bool | None = None,
 ) -> SolveResult:
     """Optimise ``mesh`` for ``terms`` by sparse Levenberg-Marquardt (§2.1).
 
@@ -526,9 +533,10 @@ def solve(
         Called with an intermediate :class:`SolveResult` after every iteration;
         raising ``StopIteration`` stops with status -1.
     linear_solver : "qdldl" or "splu"
-    reuse_factor : bool
+    reuse_factor : bool, optional
         Precondition CG with the previous factorisation and refactor only when
-        CG stalls (qdldl only); False factors every system.
+        CG stalls (qdldl only); False factors every system. Default: on from
+        :data:`REUSE_FROM` free variables, where a factorisation costs seconds.
 
     Returns
     -------
@@ -566,14 +574,15 @@ def _lm(
     mu0: float,
     callback: Callback | None,
     linear_solver: str,
-    reuse_factor: bool,
+    reuse_factor: bool | None,
     t0: float,
 ) -> SolveResult:
     vars_ = prob.vars
     res = prob.residuals
     free = vars_.free
     ne = NormalEquations(res, vars_)
-    lin = LinearSolver(ne, linear_solver, reuse=reuse_factor)
+    reuse = vars_.n_free >= REUSE_FROM if reuse_factor is None else bool(reuse_factor)
+    lin = LinearSolver(ne, linear_solver, reuse=reuse)
     log.debug(
         "LM: %d variables (%d free), %d residuals, nnz(J^T J upper) = %d",
         vars_.size,

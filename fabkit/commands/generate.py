@@ -14,6 +14,7 @@ import solver
 from solver import CMesh
 
 from ..cli import add_quiet
+from .solve import generated as _solved  # solver constructions (issue 3)
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +68,22 @@ GENERATORS: dict[str, tuple[str, Generator]] = {
     "developable": ("quad initialisation on a developable along the rulings", _developable),
     "brickwall": ("hex mesh from a quad C-mesh (§4.2.1, Fig. 13); default: the demo", _brickwall),
     "demo": ("the built-in example (offset K-net, circular collapse, l = 20 mm)", _demo),
+    "pipe-cmesh": (
+        "Fig. 9: C-mesh solved from a pipe initialisation",
+        lambda a: _solved("pipe-cmesh", a),
+    ),
+    "diagonal-hex": (
+        "§4.2.2/Fig. 14: wider-sense hex C-mesh, zero-torsion diagonals; --input or demo",
+        lambda a: _solved("diagonal-hex", a),
+    ),
+    "split-hex": (
+        "§4.2.4/Fig. 15: hex C-mesh by vertex split, l1 = 4 l2; --input or demo",
+        lambda a: _solved("split-hex", a),
+    ),
+    "trefoil-hex": (
+        "Fig. 26: hex C-mesh on a trefoil-knot pipe patch",
+        lambda a: _solved("trefoil-hex", a),
+    ),
 }
 
 

@@ -171,3 +171,24 @@ def to_json(result: solver.SolveResult, output: str) -> dict[str, Any]:
         "units": rec["units"],
         "output": output,
     }
+
+
+def generated(name: str, a: argparse.Namespace) -> solver.CMesh:
+    """``fabkit generate`` builders for the solver's constructions (the paper's figures)."""
+    base = solver.read(a.input) if getattr(a, "input", None) else None
+    if name == "pipe-cmesh":
+        res = solver.pipe_cmesh(
+            a.rows, a.cols, length=a.length, radius=a.radius, angle=a.pipe_angle, spine=a.spine
+        )
+    elif name == "diagonal-hex":
+        res = solver.diagonal_hex_cmesh(base or solver.demo_mesh(), zero_torsion=True)
+    elif name == "split-hex":
+        res = solver.split_hex_cmesh(base or solver.demo_mesh(), alpha=4.0)
+    elif name == "trefoil-hex":
+        res = solver.trefoil_hex()
+    else:  # pragma: no cover - the dict in generate.py lists the names
+        raise SolverError(f"unknown solver construction {name!r}")
+    if not res.success:
+        raise SolverError(f"generate {name}: the solver did not converge: {res.message}")
+    log.info("%s: %s", name, res.message)
+    return res.mesh

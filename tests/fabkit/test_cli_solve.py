@@ -159,3 +159,25 @@ def test_ctrl_c_leaves_no_output(tmp_path: Path) -> None:
     assert "interrupted" in err
     assert not out.exists()
     assert [f.name for f in tmp_path.iterdir()] == ["big.cmesh.json"]
+
+
+def test_generate_solver_constructions(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "t.cmesh.json"
+    code, _, err = run(["generate", "trefoil-hex", "-o", str(out)], capsys)
+    assert code == 0, err
+    m = solver.read(out)
+    assert m.kind == "hex" and solver.check(m, tol=1e-8).is_cmesh
+    out2 = tmp_path / "d.cmesh.json"
+    assert run(["generate", "diagonal-hex", "-o", str(out2)], capsys)[0] == 0
+    rec = solver.read(out2).metadata["solve"]
+    assert rec["success"] and len(rec["length"]) == 2 and rec["edge_classes"] is not None
+
+
+def test_demo_stage(tmp_path: Path) -> None:
+    from fabkit.solve_demo import stage
+
+    lines = stage(tmp_path, solver.demo_mesh())
+    assert any("is_cmesh yes" in s for s in lines)
+    res = solver.read(tmp_path / "solve" / "pipe-cmesh.cmesh.json")
+    assert res.metadata["solve"]["status"] == 1
+    assert (tmp_path / "solve" / "pipe-cmesh.png").stat().st_size > 0

@@ -1,0 +1,265 @@
+"""Benchmark: fabkit's sparse LM against scipy.optimize.least_squares(trf, lsmr) on C-mesh problems.
+
+Run by hand (not by pytest)::
+
+    .venv/bin/python benchmarks/solver.py                 # all sizes, markdown table
+    .venv/bin/python benchmarks/solver.py --sizes 474 725 --repeats 5 --json out.json
+
+Problem (issue 3, "Targets"): an exact quad C-mesh with circular collapse (an
+offset K-net, Thm 3.1; l = 20 mm) is perturbed by Gaussian noise of 1 % of l
+per position coordinate and 0.02 per normal coordinate (fixed seeds). Both
+solvers get the same residuals (c_len, c_norm, c_angle with weights 1, free l
+and kappa = 1/2R, internal units of l) and the same analytic sparse Jacobian.
+
+Each (size, solver) run happens in its own subprocess, so the reported peak
+RSS is that run's own. Reported per run: wall time of the optimisation
+(imports and mesh construction excluded), iterations, and the final max of
+|c_len|/l^2, |c_angle|/l and |c_norm| measured on the output positions and
+normals. Times are the median over ``--repeats`` runs for sizes up to
+``--repeat-max`` vertices, a single run above. least_squares stops at its
+own tolerances (1e-15) or after ``--scipy-budget`` seconds (callback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+# this file is called solver.py: keep its folder off the path so `import solver` finds the package
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [q for q in sys.path if os.path.abspath(q or ".") != _HERE]
+sys.path.insert(0, os.path.dirname(_HERE))
+
+SIZES = {474: (19, 25), 725: (25, 29), 5000: (50, 100), 20000: (100, 200), 50000: (160, 312)}
+
+
+def problem_mesh(size: int, seed: int = 0) -> tuple[Any, Any]:
+    """(exact C-mesh, perturbed copy) with about ``size`` vertices."""
+    import solver
+    from solver.constructions import knet, offset
+
+    rows, cols = SIZES[size]
+    if size == 725:
+        exact = solver.demo_mesh(rows, cols)
+    else:
+        # keep the normals' spherical extent bounded as the grid grows
+        step = min(0.1, 2.4 / max(rows, cols))
+        turn = 3.0 * step / 0.1
+        base = knet(rows, cols, length=1.0, step=step, angle=80.0, turning_u=turn, turning_v=-turn)
+        off = offset(base, -0.4 / math.sin(step))
+        E = off.edges
+        lbar = float(np.linalg.norm(off.vertices[E[:, 1]] - off.vertices[E[:, 0]], axis=1).mean())
+        exact = off.with_vertices(off.vertices * 20.0 / lbar)
+    rng = np.random.default_rng(seed)
+    l = 20.0
+    V = exact.vertices + rng.normal(size=exact.vertices.shape) * 0.01 * l
+    N = np.asarray(exact.normals) + rng.normal(size=exact.vertices.shape) * 0.02
+    return exact, exact.with_vertices(V).with_normals(N)
+
+
+def violations(V: Any, N: Any, E: Any, l: float, kappa: float) -> dict[str, float]:
+    """max |c_len|/l^2, |c_angle|/l, |c_norm| of positions V and normals N (mesh units)."""
+    d = V[E[:, 1]] - V[E[:, 0]]
+    clen = float(np.abs(np.einsum("ij,ij->i", d, d) - l * l).max() / l**2)
+    a = np.concatenate(
+        [np.einsum("ij,ij->i", d, N[E[:, 0]]), -np.einsum("ij,ij->i", d, N[E[:, 1]])]
+    )
+    cang = float(np.abs(a - kappa * l * l).max() / l)
+    cnorm = float(np.abs(np.einsum("ij,ij->i", N, N) - 1).max())
+    return {"c_len": clen, "c_angle": cang, "c_norm": cnorm, "max": max(clen, cang, cnorm)}
+
+
+def run_ours(size: int, seed: int) -> dict[str, Any]:
+    import solver
+
+    _, mesh = problem_mesh(size, seed)
+    t0 = time.perf_counter()
+    res = solver.solve(mesh)
+    wall = time.perf_counter() - t0
+    V, N = res.get("X"), res.get("N")
+    viol = violations(V, N, mesh.edges, res.length[0], float(res.get("kappa")[0]))
+    return {
+        "time_s": wall,
+        "iterations": res.nit,
+        "factorisations": res.factorisations,
+        "status": res.status,
+        "violation": viol,
+    }
+
+
+def run_scipy(size: int, seed: int, budget: float) -> dict[str, Any]:
+    import scipy.sparse as sp
+    from scipy.optimize import least_squares
+
+    import solver
+    from solver.lm import build_problem
+
+    _, mesh = problem_mesh(size, seed)
+    t0 = time.perf_counter()
+    prob = build_problem(mesh, [solver.CLen(), solver.CNorm(), solver.CAngle()])
+    vars_ = prob.vars
+    free = vars_.free
+    rows_l, cols_l, keep_l = [], [], []
+    off = 0
+    for r in prob.residuals:
+        m, k = r.cols.shape
+        rc = np.where(r.cols >= 0, vars_.reduced[np.maximum(r.cols, 0)], -1).reshape(-1)
+        keep = rc >= 0
+        rows_l.append(np.repeat(np.arange(m) + off, k)[keep])
+        cols_l.append(rc[keep])
+        keep_l.append(keep)
+        off += m
+    rows, cols = np.concatenate(rows_l), np.concatenate(cols_l)
+    shape = (off, len(free))
+
+    def full(xf: Any) -> Any:
+        x = vars_.x0.copy()
+        x[free] = xf
+        return x
+
+    def fun(xf: Any) -> Any:
+        return np.concatenate([r for r, _ in prob.evaluate(full(xf))])
+
+    def jac(xf: Any) -> Any:
+        vals = np.concatenate(
+            [J.reshape(-1)[kp] for (_, J), kp in zip(prob.evaluate(full(xf)), keep_l, strict=True)]
+        )
+        return sp.csr_matrix((vals, (rows, cols)), shape=shape)
+
+    state = {"nit": 0}
+
+    def cb(intermediate_result: Any) -> None:
+        state["nit"] += 1
+        if time.perf_counter() - t0 > budget:
+            raise StopIteration
+
+    out = least_squares(
+        fun,
+        vars_.x0[free],
+        jac=jac,
+        method="trf",
+        tr_solver="lsmr",
+        ftol=1e-15,
+        xtol=1e-15,
+        gtol=1e-15,
+        max_nfev=100000,
+        callback=cb,
+    )
+    wall = time.perf_counter() - t0
+    x = full(out.x)
+    s = prob.scale
+    V = vars_.get(x, "X") * s
+    N = vars_.get(x, "N")
+    l = float(vars_.get(x, "l")[0]) * s
+    kappa = float(vars_.get(x, "kappa")[0]) / s
+    return {
+        "time_s": wall,
+        "iterations": int(out.nfev),
+        "status": int(out.status),
+        "violation": violations(V, N, mesh.edges, l, kappa),
+        "budget_hit": wall > budget,
+    }
+
+
+def _child(args: argparse.Namespace) -> None:
+    if args.child == "ours":
+        out = run_ours(args.size, args.seed)
+    else:
+        out = run_scipy(args.size, args.seed, args.scipy_budget)
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    json.dump(out, sys.stdout)
+
+
+def _spawn(which: str, size: int, seed: int, budget: float) -> dict[str, Any]:
+    cmd = [sys.executable, os.path.abspath(__file__), "--child", which, "--size", str(size)]
+    cmd += ["--seed", str(seed), "--scipy-budget", str(budget)]
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if r.returncode != 0:
+        raise RuntimeError(f"{which} at {size} failed:\n{r.stderr}")
+    return dict(json.loads(r.stdout))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), choices=list(SIZES))
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--repeat-max", type=int, default=725, help="median of repeats up to this size")
+    p.add_argument("--scipy-budget", type=float, default=20.0, help="seconds per scipy run")
+    p.add_argument("--no-scipy", action="store_true")
+    p.add_argument("--json", help="also write the results here")
+    p.add_argument("--child", choices=["ours", "scipy"], help=argparse.SUPPRESS)
+    p.add_argument("--size", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        _child(args)
+        return
+    rows: list[dict[str, Any]] = []
+    for size in args.sizes:
+        reps = args.repeats if size <= args.repeat_max else 1
+        ours = [_spawn("ours", size, 0, args.scipy_budget) for _ in range(reps)]
+        row: dict[str, Any] = {
+            "size": size,
+            "vertices": SIZES[size][0] * SIZES[size][1],
+            "runs": reps,
+            "ours_time_s": statistics.median(o["time_s"] for o in ours),
+            "ours_times": [o["time_s"] for o in ours],
+            "ours_iterations": ours[0]["iterations"],
+            "ours_factorisations": ours[0]["factorisations"],
+            "ours_violation": ours[0]["violation"]["max"],
+            "ours_status": ours[0]["status"],
+            "ours_peak_rss_mb": max(o["peak_rss_mb"] for o in ours),
+        }
+        if not args.no_scipy:
+            sc = _spawn("scipy", size, 0, args.scipy_budget)
+            row.update(
+                scipy_time_s=sc["time_s"],
+                scipy_nfev=sc["iterations"],
+                scipy_violation=sc["violation"]["max"],
+                scipy_budget_hit=sc["budget_hit"],
+                scipy_peak_rss_mb=sc["peak_rss_mb"],
+                speedup=sc["time_s"] / row["ours_time_s"],
+            )
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+    big = [r for r in rows if r["vertices"] >= 5000]
+    exponent = None
+    if len(big) >= 2:
+        x = np.log([r["vertices"] for r in big])
+        y = np.log([r["ours_time_s"] for r in big])
+        exponent = float(np.polyfit(x, y, 1)[0])
+    print(
+        "| vertices | runs | fabkit LM [s] | iterations | max violation | peak RSS [MB] "
+        "| least_squares trf/lsmr [s] | nfev | max violation | speed-up |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        sc = (
+            f"{r['scipy_time_s']:.2f}{' (budget)' if r['scipy_budget_hit'] else ''} | "
+            f"{r['scipy_nfev']} | {r['scipy_violation']:.1e} | {r['speedup']:.0f}x"
+            if "scipy_time_s" in r
+            else "- | - | - | -"
+        )
+        print(
+            f"| {r['vertices']} | {r['runs']} | {r['ours_time_s']:.3f} | {r['ours_iterations']} | "
+            f"{r['ours_violation']:.1e} | {r['ours_peak_rss_mb']:.0f} | {sc} |"
+        )
+    if exponent is not None:
+        print(f"\nscaling exponent of the fabkit LM time (vertices >= 5000): n^{exponent:.2f}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump({"rows": rows, "exponent": exponent}, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()
