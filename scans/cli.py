@@ -120,7 +120,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 
 def run_analyze(args: argparse.Namespace) -> int:
-    from .analyze import analyze
+    from .analysis import analyze
     from .report import dumps
 
     try:

@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 
 def stage(out_dir: Path, mesh: CMesh) -> list[str]:
     """Write ``out_dir/scan/{scan.ply, truth.json, report.*, ...}``; return summary lines."""
-    from .analyze import analyze
+    from .analysis import analyze
     from .simulate import simulate, write_scan
 
     d = Path(out_dir) / "scan"

@@ -173,6 +173,7 @@ def register(
     icp_points: int = 100_000,
     flips: bool = True,
     ransac_iterations: int = 30_000,
+    give_up: float = 0.2,
 ) -> Registration:
     """Register ``scan`` (mm) to the design model sampled as ``design_points``.
 
@@ -188,6 +189,7 @@ def register(
     icp_points : the fine ICP uses at most this many scan points.
     flips : also try the winner composed with 180-degree turns about the
         design's principal axes (symmetric flips).
+    give_up : when no candidate reaches this fitness, stop early (no fine ICP).
     """
     import open3d
 
@@ -195,6 +197,7 @@ def register(
     from scipy.spatial import cKDTree
 
     reg = o3d.pipelines.registration
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     v = float(voxel) if voxel is not None else length / 4
     tau = 0.05 * length
     rng = np.random.default_rng([seed, 7])
@@ -246,6 +249,13 @@ def register(
 
     refined = [(*refine(T), name) for T, name in cands]
     refined.sort(key=lambda r: -r[1])
+    if refined[0][1] < give_up:
+        # nothing fits even roughly: a different object; skip the costly fine stages
+        T = refined[0][0]
+        fit, rmse, _ = evaluate(tree, Pm, T, tau)
+        info = [{"source": n, "fitness": f, "angle_to_best_deg": 0.0, "different": False}
+                for _, f, n in refined]  # fmt: skip
+        return Registration(T, 1.0, fit, rmse, 0.0, 0.0, tau, v, info)
     if flips:
         best = refined[0][0]
         c = design_points.mean(axis=0)

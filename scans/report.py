@@ -22,7 +22,7 @@ from solver import FormatError
 from solver.io import atomic_write
 
 if TYPE_CHECKING:
-    from .analyze import ScanReport
+    from .analysis import ScanReport
 
 
 def clean_json(x: Any) -> Any:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import solver
@@ -32,8 +31,3 @@ def hex_scan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SimulatedS
     sim = simulate(hex_design(), seed=12, units="mm", edge_std=0.035, sphericity_std=0.005)
     p, _ = write_scan(sim, d / "scan.ply")
     return p, sim
-
-
-def node_rms(found: np.ndarray, pos: np.ndarray, truth: np.ndarray) -> float:
-    e = np.linalg.norm(pos[found] - truth[found], axis=1)
-    return float(np.sqrt(np.mean(e**2)))

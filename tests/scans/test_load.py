@@ -43,8 +43,8 @@ def _stl(path, P):
 @pytest.mark.parametrize("kind", ["ply_bin", "ply_ascii", "pcd_ascii", "pcd_bin", "xyz", "csv",
                                   "obj"])  # fmt: skip
 def test_point_formats_round_trip(tmp_path, kind):
-    f = tmp_path / {"ply_bin": "a.ply", "ply_ascii": "a.ply", "pcd_ascii": "a.pcd",
-                    "pcd_bin": "a.pcd", "xyz": "a.xyz", "csv": "a.csv", "obj": "a.obj"}[kind]  # fmt: skip
+    ext = {"ply_bin": "ply", "ply_ascii": "ply", "pcd_ascii": "pcd", "pcd_bin": "pcd"}
+    f = tmp_path / f"a.{ext.get(kind, kind)}"
     if kind == "ply_bin":
         write_ply_points(f, P, C)
     elif kind == "ply_ascii":

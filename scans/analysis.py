@@ -263,13 +263,24 @@ def analyze(
     P = P[ind_arr]
     colors = data.colors[ind_arr] if data.colors is not None else None
     reg: Registration = register(
-        P, D, Dn, length=l, seed=seed, seeds=seeds, estimate_scale=estimate_scale
+        P,
+        D,
+        Dn,
+        length=l,
+        seed=seed,
+        seeds=seeds,
+        estimate_scale=estimate_scale,
+        give_up=min(0.2, 0.5 * min_fitness),
     )
     if reg.fitness < min_fitness:
         raise RegistrationError(
             f"{scan_name} does not match {design_name}: registration fitness "
             f"{reg.fitness:.3f} < {min_fitness} (rmse {reg.rmse:.3g} mm); no deviations reported",
-            {"fitness": reg.fitness, "rmse": reg.rmse, "coverage": reg.coverage},
+            {
+                "fitness": reg.fitness,
+                "rmse": reg.rmse if math.isfinite(reg.rmse) else None,
+                "coverage": reg.coverage,
+            },
         )
     T = reg.transform
     Pd = P @ T[:3, :3].T + T[:3, 3]

@@ -1,0 +1,131 @@
+"""Acceptance of the scan analysis against the simulator's truth (issue #6)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import solver
+from scans import analyze
+from scans.errors import RegistrationError
+from scans.model import mesh_normals, strip_width
+from scans.nodes import recover_nodes
+from scans.simulate import simulate, write_ply_points
+
+
+def hex_design() -> solver.CMesh:
+    q = solver.demo_mesh()
+    return solver.brickwall(q.with_vertices(q.vertices * (14.0 / 20.0)))
+
+
+def node_rms(found: np.ndarray, pos: np.ndarray, truth: np.ndarray) -> float:
+    e = np.linalg.norm(pos[found] - truth[found], axis=1)
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def _within(measured: float, truth: float) -> bool:
+    return abs(measured - truth) <= max(0.15 * truth, 0.001)
+
+
+def _positions(rep) -> np.ndarray:
+    return np.array([[r["x"], r["y"], r["z"]] for r in rep.node_table])
+
+
+@pytest.fixture(scope="module")
+def quad_report(quad_scan):
+    path, sim = quad_scan
+    return analyze(path, solver.demo_mesh(), seed=0)
+
+
+def test_quad_paper_magnitudes_in_metres(quad_report, quad_scan):
+    """Edge std 0.009 l and sphericity std 0.006 l (§6.2, quad, l = 20 mm) are resolved."""
+    _, sim = quad_scan
+    r, t = quad_report.to_dict(), sim.truth["metrics"]
+    assert r["scan_units"]["name"] == "m" and r["scan_units"]["mode"] == "auto"
+    assert r["status"] == "ok"
+    assert _within(r["edge_length"]["std_rel"], t["edge_length"]["std_rel"])
+    assert _within(r["sphericity"]["std_rel"], t["sphericity"]["std_rel"])
+    found = np.array([row["found"] for row in quad_report.node_table], dtype=bool)
+    assert found.sum() >= 0.9 * len(found)
+    assert node_rms(found, _positions(quad_report), sim.as_built.vertices) <= 0.01 * 20.0
+    # the recovered hinge directions are the as-built ones to about a degree
+    D = np.array([[row["nx"], row["ny"], row["nz"]] for row in quad_report.node_table])[found]
+    cos = np.einsum("ij,ij->i", D, sim.as_built.normals[found])
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).mean() < 1.5
+
+
+def test_report_keys_are_the_contract(quad_report, tmp_path):
+    r = quad_report.to_dict()
+    for key, sub in {
+        "registration": ("fitness", "rmse", "scale", "transform"),
+        "nodes": ("found", "total"),
+        "edge_length": ("mean", "std", "std_rel", "max_dev_rel"),
+        "sphericity": ("mean_rel", "std_rel", "max_rel"),
+        "angle": ("std_deg",),
+        "distance": ("mean", "rms", "p95", "max"),
+    }.items():
+        for k in sub:
+            assert k in r[key], (key, k)
+    assert "units" in r
+    files = quad_report.write(tmp_path / "out")
+    on_disk = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert on_disk["edge_length"] == r["edge_length"]
+    assert {f.name for f in files} == {
+        "report.json", "report.html", "nodes.csv", "edges.csv", "as_built.cmesh.json",
+    }  # fmt: skip
+    html = (tmp_path / "out" / "report.html").read_text()
+    assert "data:image/png;base64," in html and "<img src='http" not in html
+    built = solver.read(tmp_path / "out" / "as_built.cmesh.json")
+    # the metrics are exactly those of fabkit check on the written as-built mesh
+    assert solver.check(built).summary["edge_length"]["std_rel"] == pytest.approx(
+        r["edge_length"]["std_rel"], rel=1e-12
+    )
+    assert len((tmp_path / "out" / "nodes.csv").read_text().splitlines()) == 241
+
+
+def test_hex_brickwall_fig22(hex_scan):
+    """Hex brick wall, l = 14 mm: edge std 0.035 l and sphericity std 0.005 l (§6.2)."""
+    path, sim = hex_scan
+    rep = analyze(path, hex_design(), seed=0)
+    r, t = rep.to_dict(), sim.truth["metrics"]
+    assert _within(r["edge_length"]["std_rel"], t["edge_length"]["std_rel"])
+    assert _within(r["sphericity"]["std_rel"], t["sphericity"]["std_rel"])
+    found = np.array([row["found"] for row in rep.node_table], dtype=bool)
+    assert node_rms(found, _positions(rep), sim.as_built.vertices) <= 0.01 * 14.0
+
+
+def test_deterministic_for_a_seed(tmp_path):
+    m = solver.demo_mesh(rows=12, cols=10)
+    sim = simulate(m, seed=8, points=60_000, units="m")
+    f = tmp_path / "s.ply"
+    write_ply_points(f, sim.points)
+    a = analyze(f, m, seed=4).to_dict()
+    b = analyze(f, m, seed=4).to_dict()
+    assert a == b
+
+
+def test_a_node_without_points_is_missing_not_invented():
+    m = solver.demo_mesh()
+    sim = simulate(m, seed=21, points=120_000, holes=0, outliers=0.0, motion=False)
+    v = 125  # an interior node
+    P = sim.points
+    keep = np.linalg.norm(P - sim.as_built.vertices[v], axis=1) > 0.5 * 20.0
+    fit = recover_nodes(m, mesh_normals(m), P[keep], delta=strip_width(m) / 2, length=20.0)
+    assert not fit.found[v] and fit.reason[v]
+    assert np.isnan(fit.positions[v]).all()
+    assert fit.found.sum() >= 230
+
+
+def test_a_different_object_fails_clearly(tmp_path):
+    rng = np.random.default_rng(5)
+    # a sphere of about the design's size: no strip walls at all
+    P = rng.normal(size=(20_000, 3))
+    P = 120 * P / np.linalg.norm(P, axis=1, keepdims=True)
+    f = tmp_path / "ball.ply"
+    write_ply_points(f, P)
+    with pytest.raises(RegistrationError, match="does not match") as e:
+        analyze(f, solver.demo_mesh(rows=12, cols=10), seed=0)
+    assert "\n" not in str(e.value)
+    assert e.value.registration["fitness"] < 0.5
