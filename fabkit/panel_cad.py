@@ -211,8 +211,12 @@ def _inner_boundary(geo: PanelGeometry, f: int, rho: float, n: int = 9) -> Float
     return np.concatenate(pts)
 
 
-def panel_solid(geo: PanelGeometry, f: int) -> cq.Solid:
-    """The solid of panel f: a spherical shell piece bounded by the panel's side planes."""
+def panel_solid(geo: PanelGeometry, f: int, notes: list[str] | None = None) -> cq.Solid:
+    """The solid of panel f: a spherical shell piece bounded by the panel's side planes.
+
+    If a side plane does not bound the panel (a sliver face of D), a note is
+    appended to ``notes``.
+    """
     a = geo.axis[f]
     u, d = geo.panel_planes(f)
     inner, outer = geo.radii
@@ -233,7 +237,9 @@ def panel_solid(geo: PanelGeometry, f: int) -> cq.Solid:
     diam = float(np.max(np.linalg.norm(geo.corners[f] - geo.corners[f].mean(axis=0), axis=1)))
     tool, n_faces = _polyhedron(normals, offsets, inside, name, 4 * (diam + t))
     if n_faces < 6:
-        log.warning(
+        if notes is not None:
+            notes.append(name)
+        log.debug(
             "panel %s: %d of its side planes do not bound it (a degenerate face of D)",
             name, 6 - n_faces,
         )  # fmt: skip
@@ -283,9 +289,18 @@ def _plate_end_clearance(geo: PanelGeometry, width: float) -> FloatArray:
 
 
 def support_solid(
-    geo: PanelGeometry, e: int, depth: float, width: float, setback: FloatArray | None = None
+    geo: PanelGeometry,
+    e: int,
+    depth: float,
+    width: float,
+    setback: FloatArray | None = None,
+    notes: list[str] | None = None,
 ) -> cq.Solid:
-    """The support plate of edge e of D: thickness ``width`` centred on ``sigma_e``."""
+    """The support plate of edge e of D: thickness ``width`` centred on ``sigma_e``.
+
+    Where the plate is shortened (a short edge) or made shallower (its two node
+    axes cross less than ``depth`` behind the panels) a note is appended to ``notes``.
+    """
     import cadquery as cq
 
     if setback is None:
@@ -315,12 +330,29 @@ def support_solid(
             e + 1, length, float(setback.sum()),
         )  # fmt: skip
         setback = setback * (0.8 * length / setback.sum())
+        if notes is not None:
+            notes.append("short")
     p0 = p0 + setback[0] * s0 / np.linalg.norm(s0)
     p1 = p1 + setback[1] * s1 / np.linalg.norm(s1)
     inner, outer = geo.radii
     r_top = min(inner, outer)
     r_bot = r_top - depth
     name = f"support {e + 1}"
+    # the two end lines (both in sigma_e) meet somewhere; behind the panels the plate must
+    # stop before that point
+    st, *_ = np.linalg.lstsq(np.stack([w0, -w1], axis=1), p1 - p0, rcond=None)
+    if st[0] < 0:
+        X = p0 + st[0] * w0
+        if geo.radius is None:
+            lvl = float((X - geo.mesh.vertices[geo.center_vertex[f]]) @ a)
+        else:
+            lvl = float(np.linalg.norm(X - geo.centers[f]))
+        if lvl > r_bot - 0.25 * (r_top - lvl):
+            r_bot = lvl + 0.25 * (r_top - lvl)
+            log.debug("support plate %d: its node axes cross %.3g behind the panels", e + 1,
+                      r_top - lvl)  # fmt: skip
+            if notes is not None:
+                notes.append("shallow")
     if geo.radius is None:
         x0 = geo.mesh.vertices[geo.center_vertex[f]]
 
@@ -455,26 +487,36 @@ def export_panels(
             if pp.exists() and tgt.exists() and os.path.samefile(pp, tgt):
                 raise PanelError(f"refusing to overwrite the input file {str(pp)!r}")
 
+    loose: list[str] = []
     solids = [
-        panel_solid(geo, f)
+        panel_solid(geo, f, loose)
         for f in progress(range(geo.n_panels), total=geo.n_panels, desc="panels")
     ]
+    if loose:
+        log.warning(
+            "%d panels (%s) are slivers: their side planes meet within the panel, so their solids "
+            "have fewer than 6 faces",
+            len(loose), ", ".join(loose[:5]) + (" ..." if len(loose) > 5 else ""),
+        )  # fmt: skip
     plates: list[cq.Solid] = []
     if supports is not None:
         back = _plate_end_clearance(geo, width)
-        ED = geo.diagonal.edges
-        lengths = np.linalg.norm(
-            geo.diagonal.vertices[ED[:, 1]] - geo.diagonal.vertices[ED[:, 0]], axis=1
-        )
-        short = int(np.count_nonzero(back.sum(axis=1) > 0.8 * lengths))
-        if short:
+        notes: list[str] = []
+        n_e = len(geo.plane_offset)
+        for e in progress(range(n_e), desc="supports"):
+            plates.append(support_solid(geo, e, supports, width, back[e], notes))
+        if notes.count("short"):
             log.warning(
                 "%d of %d support plates are shorter than the set-back their width %.3g needs at "
                 "the nodes: they are kept at a fifth of their length and touch their neighbours",
-                short, len(ED), width,
+                notes.count("short"), n_e, width,
             )  # fmt: skip
-        for e in progress(range(len(geo.plane_offset)), desc="supports"):
-            plates.append(support_solid(geo, e, supports, width, back[e]))
+        if notes.count("shallow"):
+            log.warning(
+                "%d of %d support plates are shallower than %.3g: their node axes cross earlier "
+                "(they stop at three quarters of the way)",
+                notes.count("shallow"), n_e, supports,
+            )  # fmt: skip
     t1 = time.perf_counter()
 
     out.mkdir(parents=True, exist_ok=True)

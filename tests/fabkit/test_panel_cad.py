@@ -375,3 +375,37 @@ def test_demo_stage(tmp_path: Path) -> None:
     lines = demo_stage(tmp_path, solver.demo_mesh())
     assert any("90 spherical panels" in s for s in lines)
     assert len(list((tmp_path / "panels").glob("P*.step"))) == 90
+
+
+def test_sliver_panel_is_refused_clearly() -> None:
+    # near the focal surface: D has sliver faces whose side planes cross within 6 mm
+    mesh = solver.offset(solver.knet(12, 12, step=0.2), 60.0)
+    geo = panel_geometry(mesh, thickness=6.0)
+    with pytest.raises(PanelError, match="panel P0002 is degenerate"):
+        panel_solid(geo, 1)
+
+
+def test_out_must_be_a_directory(off8: solver.CMesh, tmp_path: Path) -> None:
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(PanelError, match="not a directory"):
+        export_panels(panel_geometry(off8, thickness=T), f)
+    assert f.read_text() == "x"
+
+
+def test_deep_supports_stop_where_node_axes_cross(
+    off8: solver.CMesh, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from fabkit.panel_cad import support_solid
+
+    geo = panel_geometry(off8, thickness=T)
+    notes: list[str] = []
+    e = int(np.flatnonzero((geo.edge_faces >= 0).all(axis=1))[0])
+    plate = support_solid(geo, e, 5000.0, 2.0, np.zeros(2), notes)
+    assert notes == ["shallow"] and plate.isValid()
+    # the plate is still behind the panels and inside the sphere it hangs from
+    r = np.linalg.norm(
+        np.array([v.toTuple() for v in plate.Vertices()]) - geo.centers[geo.edge_faces[e, 0]],
+        axis=1,
+    )
+    assert r.max() <= geo.radii[0] + 1e-9 and r.min() > 0

@@ -268,3 +268,16 @@ def test_refuses_hex_and_bad_options(off8: solver.CMesh) -> None:
         panel_geometry(off8, side="up")  # type: ignore[arg-type]
     with pytest.raises(PanelError, match="parity"):
         panel_geometry(off8, parity=2)
+
+
+def test_near_cmesh_within_tolerance(off8: solver.CMesh) -> None:
+    rng = np.random.default_rng(5)
+    noisy = off8.with_vertices(off8.vertices + rng.normal(scale=1e-9, size=off8.vertices.shape))
+    geo = panel_geometry(noisy, thickness=5.0)
+    # still one radius, the support structure torsion-free to the noise level
+    assert 0 < geo.torsion_residual < 1e-6
+    assert geo.sphere_residual < 1e-6
+    worse = off8.with_vertices(off8.vertices + rng.normal(scale=1e-3, size=off8.vertices.shape))
+    with pytest.raises(PanelError, match="not a C-mesh within tol 1e-06"):
+        panel_geometry(worse, thickness=5.0)
+    panel_geometry(worse, thickness=5.0, tol=1e-3)  # accepted with a looser tolerance
