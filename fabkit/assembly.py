@@ -314,7 +314,9 @@ def export_strips(
     files: list[Path] = []
     for base, sh in progress(jobs, total=len(jobs), desc="sheets"):
         placed = dxf.place(sh.parts)
-        files.append(dxf.write_dxf(out / f"{base}.dxf", placed, colors))
+        files.append(
+            dxf.write_dxf(out / f"{base}.dxf", placed, colors, (0.0, 0.0, sh.width, sh.height))
+        )
         if previews:
             label = f"{base}: {len(sh.parts)} parts, {sh.width:g} x {sh.height:g} mm"
             files.append(

@@ -11,7 +11,11 @@ Conventions that every laser program reads the same way:
 * Entity order: engraving, scoring, inner cuts (holes), then the outer
   contours, so no part drops out of the sheet before its holes are cut.
 * Byte-identical output for the same input: ezdxf's fixed metadata (GUIDs and
-  timestamps) and a fresh document per file, so the handles repeat.
+  timestamps), sorted CLASS entries and a fresh document per file, so the
+  handles repeat.
+
+ezdxf builds the document (header, tables, layers, objects) and audits it; the
+entity records themselves are formatted by :func:`entities_text` (see there).
 
 The previews are drawn from the same placed geometry that goes into the DXF
 (arcs exact in SVG) rather than with ``ezdxf.addons.drawing``, which takes
@@ -37,7 +41,7 @@ from numpy.typing import NDArray
 from solver.io import atomic_write
 
 from .nesting import Placement
-from .strips import Contour, FabricationError, Part, polygon
+from .strips import Contour, FabricationError, Part, _rigid, polygon
 
 log = logging.getLogger(__name__)
 
@@ -85,15 +89,27 @@ class Placed:
     outers: list[Contour]
     holes: FloatArray  # (h, 3) x, y, r
     score: FloatArray  # (m, 2, 2)
-    engrave: list[Contour]
+    engrave_pts: FloatArray  # (E, 2) all engraved loops, packed
+    engrave_bulge: FloatArray  # (E,)
+    engrave_start: NDArray[np.int64]  # (k + 1,) loop i is [start[i], start[i+1])
     names: list[str]
+
+    @property
+    def n_engrave(self) -> int:
+        return len(self.engrave_start) - 1
+
+    def engrave(self, i: int) -> Contour:
+        a, b = self.engrave_start[i], self.engrave_start[i + 1]
+        return Contour(self.engrave_pts[a:b], self.engrave_bulge[a:b])
 
 
 def place(parts: Sequence[tuple[Part, Placement]]) -> Placed:
     outers: list[Contour] = []
     holes: list[FloatArray] = []
     score: list[FloatArray] = []
-    engrave: list[Contour] = []
+    eng_p: list[FloatArray] = []
+    eng_b: list[FloatArray] = []
+    sizes: list[int] = []
     names: list[str] = []
     for p, pl in parts:
         sh = (pl.x, pl.y)
@@ -110,13 +126,19 @@ def place(parts: Sequence[tuple[Part, Placement]]) -> Placed:
             r[:, 0] = c * q[:, 0] - s * q[:, 1] + pl.x
             r[:, 1] = s * q[:, 0] + c * q[:, 1] + pl.y
             score.append(r.reshape(-1, 2, 2))
-        engrave.extend(e.transformed(pl.rotation, sh) for e in p.engrave)
+        if p.engrave:
+            # one transform for all of a part's engraving
+            eng_p.append(_rigid(np.concatenate([e.pts for e in p.engrave]), pl.rotation, sh))
+            eng_b.append(np.concatenate([e.bulge for e in p.engrave]))
+            sizes.extend(len(e.pts) for e in p.engrave)
         names.append(p.name)
     return Placed(
         outers,
         np.concatenate(holes) if holes else np.zeros((0, 3)),
         np.concatenate(score) if score else np.zeros((0, 2, 2)),
-        engrave,
+        np.concatenate(eng_p) if eng_p else np.zeros((0, 2)),
+        np.concatenate(eng_b) if eng_b else np.zeros(0),
+        np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64),
         names,
     )
 
@@ -133,13 +155,99 @@ def _fixed_metadata() -> Iterator[None]:
         ezdxf.options.write_fixed_meta_data_for_testing = old
 
 
-def _r(x: float) -> float:
-    # round away float noise below a nanometre so reruns and platforms agree
-    return round(float(x), 9)
+def _nums(a: FloatArray) -> list[str]:
+    """DXF reals for an array: ``repr`` of the value rounded to 1e-9 (exact, short, no
+    exponent except below 1e-4, which is then written in fixed point)."""
+    out = list(map(repr, np.round(a, 9).tolist()))
+    for i, t in enumerate(out):
+        if "e" in t:
+            out[i] = _num(float(t))
+    return out
 
 
-def build_document(placed: Placed, colors: dict[str, tuple[int, int]] | None = None) -> Any:
-    """An ezdxf document (R2010, mm) holding ``placed``; see the module doc for the rules."""
+def _num(x: float) -> str:
+    """A DXF real: fixed point, at most 9 decimals, no exponent (every reader parses it)."""
+    t = f"{x:.9f}".rstrip("0")
+    if t.endswith("."):
+        t += "0"
+    return "0.0" if t == "-0.0" else t
+
+
+def entities_text(placed: Placed, first_handle: int, owner: str) -> tuple[str, int]:
+    """The ENTITIES section body for ``placed`` and the number of handles used.
+
+    The records are exactly those ezdxf writes for LWPOLYLINE, LINE and CIRCLE in
+    R2010 (handle, owner, AcDbEntity layer, then the geometry); formatting them
+    here is about 20 times faster than ezdxf's entity objects, which matters
+    for meshes with ~10^5 label outlines. Order: engraving, scoring, holes, outer
+    contours (inner features before outer contours).
+    """
+    out: list[str] = []
+    h = first_handle
+
+    def head(kind: str, layer: str, sub: str) -> None:
+        nonlocal h
+        out.append(
+            f"  0\n{kind}\n  5\n{h:X}\n330\n{owner}\n100\nAcDbEntity\n  8\n{layer}\n100\n{sub}\n"
+        )
+        h += 1
+
+    def poly(c: Contour, layer: str) -> None:
+        head("LWPOLYLINE", layer, "AcDbPolyline")
+        out.append(f" 90\n{len(c.pts)}\n 70\n1\n")
+        xs = _nums(c.pts[:, 0])
+        ys = _nums(c.pts[:, 1])
+        if not c.bulge.any():
+            out.append("".join(f" 10\n{x}\n 20\n{y}\n" for x, y in zip(xs, ys, strict=True)))
+            return
+        bs = _nums(c.bulge)
+        out.append(
+            "".join(
+                f" 10\n{x}\n 20\n{y}\n" + (f" 42\n{b}\n" if b not in ("0.0", "-0.0") else "")
+                for x, y, b in zip(xs, ys, bs, strict=True)
+            )
+        )
+
+    # engraving: format all numbers at once, then cut the strings per loop
+    ex = _nums(placed.engrave_pts[:, 0])
+    ey = _nums(placed.engrave_pts[:, 1])
+    eb = _nums(placed.engrave_bulge) if placed.engrave_bulge.any() else None
+    st = placed.engrave_start.tolist()
+    for i in range(len(st) - 1):
+        a, b = st[i], st[i + 1]
+        head("LWPOLYLINE", "ENGRAVE", "AcDbPolyline")
+        out.append(f" 90\n{b - a}\n 70\n1\n")
+        if eb is None:
+            out.append(
+                "".join(f" 10\n{x}\n 20\n{y}\n" for x, y in zip(ex[a:b], ey[a:b], strict=True))
+            )
+        else:
+            out.append(
+                "".join(
+                    f" 10\n{x}\n 20\n{y}\n" + (f" 42\n{w}\n" if w not in ("0.0", "-0.0") else "")
+                    for x, y, w in zip(ex[a:b], ey[a:b], eb[a:b], strict=True)
+                )
+            )
+    sv = _nums(placed.score.reshape(-1))
+    for k in range(0, len(sv), 4):
+        x0, y0, x1, y1 = sv[k : k + 4]
+        head("LINE", "SCORE", "AcDbLine")
+        out.append(f" 10\n{x0}\n 20\n{y0}\n 30\n0.0\n 11\n{x1}\n 21\n{y1}\n 31\n0.0\n")
+    hv = _nums(placed.holes.reshape(-1))
+    for k in range(0, len(hv), 3):
+        x, y, r = hv[k : k + 3]
+        head("CIRCLE", "CUT", "AcDbCircle")
+        out.append(f" 10\n{x}\n 20\n{y}\n 30\n0.0\n 40\n{r}\n")
+    for c in placed.outers:
+        poly(c, "CUT")
+    return "".join(out), h - first_handle
+
+
+def build_document(
+    colors: dict[str, tuple[int, int]] | None = None,
+    extents: tuple[float, float, float, float] | None = None,
+) -> Any:
+    """An empty ezdxf document (R2010, mm) with the layers CUT, SCORE and ENGRAVE."""
     import ezdxf
     from ezdxf import colors as ecol
     from ezdxf import units
@@ -149,31 +257,17 @@ def build_document(placed: Placed, colors: dict[str, tuple[int, int]] | None = N
         doc = ezdxf.new("R2010", setup=False, units=units.MM)
     doc.header["$MEASUREMENT"] = 1  # metric
     doc.header["$LUNITS"] = 2  # decimal
+    if extents is not None:
+        doc.header["$EXTMIN"] = (extents[0], extents[1], 0.0)
+        doc.header["$EXTMAX"] = (extents[2], extents[3], 0.0)
+        doc.header["$LIMMIN"] = (extents[0], extents[1])
+        doc.header["$LIMMAX"] = (extents[2], extents[3])
     for name in LAYERS:
         aci, rgb = cmap[name]
         layer = doc.layers.add(name, color=aci)
         layer.rgb = ecol.int2rgb(rgb)
         layer.dxf.lineweight = 0
         layer.dxf.plot = 1
-    msp = doc.modelspace()
-    for c in placed.engrave:
-        msp.add_lwpolyline(
-            [(_r(x), _r(y), 0.0, 0.0, _r(b)) for (x, y), b in zip(c.pts, c.bulge, strict=True)],
-            format="xyseb",
-            close=True,
-            dxfattribs={"layer": "ENGRAVE"},
-        )
-    for (x0, y0), (x1, y1) in placed.score:
-        msp.add_line((_r(x0), _r(y0)), (_r(x1), _r(y1)), dxfattribs={"layer": "SCORE"})
-    for x, y, r in placed.holes:
-        msp.add_circle((_r(x), _r(y)), _r(r), dxfattribs={"layer": "CUT"})
-    for c in placed.outers:
-        msp.add_lwpolyline(
-            [(_r(x), _r(y), 0.0, 0.0, _r(b)) for (x, y), b in zip(c.pts, c.bulge, strict=True)],
-            format="xyseb",
-            close=True,
-            dxfattribs={"layer": "CUT"},
-        )
     return doc
 
 
@@ -181,13 +275,18 @@ def write_dxf(
     path: str | os.PathLike[str],
     placed: Placed,
     colors: dict[str, tuple[int, int]] | None = None,
+    extents: tuple[float, float, float, float] | None = None,
 ) -> Path:
     """Write ``placed`` as a DXF file atomically; raises if ``doc.audit()`` finds errors."""
-    doc = build_document(placed, colors)
+    doc = build_document(colors, extents)
     auditor = doc.audit()
     if auditor.has_errors:
         msg = "; ".join(str(e.message) for e in auditor.errors[:3])
         raise FabricationError(f"{path}: DXF audit failed: {msg}")
+    first = int(str(doc.entitydb.handles), 16)
+    owner = doc.modelspace().layout_key
+    body, used = entities_text(placed, first, owner)
+    doc.entitydb.handles.reset(f"{first + used:X}")  # $HANDSEED after our entities
     # ezdxf adds the CLASS entries of the entity types in use from a set, in hash
     # order: register them now and sort, so the CLASSES section is the same every run
     doc.classes.add_required_classes(doc.dxfversion)
@@ -195,9 +294,14 @@ def write_dxf(
     buf = io.StringIO()
     with _fixed_metadata():
         doc.write(buf)
+    text = buf.getvalue()
+    marker = "  0\nSECTION\n  2\nENTITIES\n"
+    i = text.index(marker) + len(marker)
     out = Path(path)
     with atomic_write(out, "w") as fh:
-        fh.write(buf.getvalue())
+        fh.write(text[:i])
+        fh.write(body)
+        fh.write(text[i:])
     return out
 
 
@@ -207,24 +311,47 @@ def _hex(rgb: int) -> str:
 
 
 def _svg_path(c: Contour) -> str:
-    P, B = c.pts, c.bulge
+    """SVG path data in micrometres (integers keep the preview small and fast to write)."""
+    P = np.round(c.pts * 1000).astype(np.int64).tolist()
+    B = c.bulge
+    if not B.any():
+        return "M" + "L".join(f"{x} {y}" for x, y in P) + "Z"
     n = len(P)
-    parts = [f"M{P[0, 0]:.3f} {P[0, 1]:.3f}"]
+    parts = [f"M{P[0][0]} {P[0][1]}"]
     for i in range(n):
         q = P[(i + 1) % n]
         b = float(B[i])
         if b == 0.0:
-            parts.append(f"L{q[0]:.3f} {q[1]:.3f}")
+            parts.append(f"L{q[0]} {q[1]}")
         else:
             sweep = 4 * math.atan(b)
-            chord = math.dist(P[i], q)
-            r = chord / (2 * abs(math.sin(sweep / 2)))
+            chord = math.dist(c.pts[i], c.pts[(i + 1) % n])
+            r = 1000 * chord / (2 * abs(math.sin(sweep / 2)))
             large = 1 if abs(sweep) > math.pi else 0
             # y is flipped by the outer transform, so the sweep flag keeps the DXF sense
             sf = 1 if sweep > 0 else 0
-            parts.append(f"A{r:.3f} {r:.3f} 0 {large} {sf} {q[0]:.3f} {q[1]:.3f}")
+            parts.append(f"A{r:.0f} {r:.0f} 0 {large} {sf} {q[0]} {q[1]}")
     parts.append("Z")
     return "".join(parts)
+
+
+def _svg_packed(placed: Placed) -> str:
+    """Path data of all engraved loops (micrometres); loops with arcs take the slow path."""
+    P = np.round(placed.engrave_pts * 1000).astype(np.int64)
+    pstr = [f"{x} {y}" for x, y in P.tolist()]
+    st = placed.engrave_start
+    arcs: list[bool] = (
+        (np.add.reduceat(np.abs(placed.engrave_bulge), st[:-1]) > 0).tolist() if len(P) else []
+    )
+    out = []
+    stl = st.tolist()
+    for i in range(len(stl) - 1):
+        a, b = stl[i], stl[i + 1]
+        if arcs[i]:
+            out.append(_svg_path(placed.engrave(i)))
+        else:
+            out.append("M" + "L".join(pstr[a:b]) + "Z")
+    return "".join(out)
 
 
 def write_svg(
@@ -245,16 +372,17 @@ def write_svg(
         f"<title>{title}</title>",
         f'<rect x="0" y="0" width="{width:g}" height="{height:g}" fill="white" stroke="#999999" '
         'stroke-width="0.5"/>',
-        f'<g transform="matrix(1 0 0 -1 0 {height:g})" fill="none" stroke-width="0.15">',
+        f'<g transform="matrix(0.001 0 0 -0.001 0 {height:g})" fill="none" stroke-width="150">',
     ]
-    if placed.engrave:
-        d = "".join(_svg_path(c) for c in placed.engrave)
+    if placed.n_engrave:
+        d = _svg_packed(placed)
         lines.append(f'<path d="{d}" fill="{eng}" fill-rule="evenodd" stroke="none"/>')
     if len(placed.score):
-        d = "".join(f"M{a[0]:.3f} {a[1]:.3f}L{b[0]:.3f} {b[1]:.3f}" for a, b in placed.score)
+        sc = np.round(placed.score * 1000).astype(np.int64).reshape(-1, 4).tolist()
+        d = "".join(f"M{x0} {y0}L{x1} {y1}" for x0, y0, x1, y1 in sc)
         lines.append(f'<path d="{d}" stroke="{score}"/>')
-    for x, y, r in placed.holes:
-        lines.append(f'<circle cx="{x:.3f}" cy="{y:.3f}" r="{r:.3f}" stroke="{cut}"/>')
+    for x, y, r in np.round(placed.holes * 1000).astype(np.int64).tolist():
+        lines.append(f'<circle cx="{x}" cy="{y}" r="{r}" stroke="{cut}"/>')
     if placed.outers:
         d = "".join(_svg_path(c) for c in placed.outers)
         lines.append(f'<path d="{d}" stroke="{cut}"/>')
@@ -273,15 +401,14 @@ def write_png(
     height: float,
     colors: dict[str, tuple[int, int]] | None = None,
     title: str = "",
-    dpi: int = 150,
+    dpi: int = 100,
 ) -> Path:
     """A PNG preview of a sheet (matplotlib, Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-    from matplotlib.patches import PathPatch
+    from matplotlib.collections import LineCollection, PathCollection
     from matplotlib.path import Path as MPath
 
     cmap = colors or DEFAULT_COLORS
@@ -292,30 +419,33 @@ def write_png(
     ax.add_patch(
         matplotlib.patches.Rectangle((0, 0), width, height, fill=False, ec="#999999", lw=0.8)
     )
-    if placed.engrave:
+    if placed.n_engrave:
         # one compound path: glyph holes run clockwise, so the nonzero rule leaves them open
-        loops = [polygon(c, 0.05) for c in placed.engrave]
-        verts = np.concatenate([np.vstack([q, q[:1]]) for q in loops])
-        codes = np.concatenate(
-            [[MPath.MOVETO] + [MPath.LINETO] * (len(q) - 1) + [MPath.CLOSEPOLY] for q in loops]
+        # (arcs of glue marks drawn as chords: under 0.1 mm at preview scale)
+        st = placed.engrave_start
+        n = placed.n_engrave
+        verts = np.insert(placed.engrave_pts, st[1:], placed.engrave_pts[st[:-1]], axis=0)
+        codes = np.full(len(verts), MPath.LINETO, dtype=np.uint8)
+        ends = st[1:] + np.arange(1, n + 1)
+        codes[np.r_[0, ends[:-1]]] = MPath.MOVETO
+        codes[ends - 1] = MPath.CLOSEPOLY
+        ax.add_collection(
+            PathCollection([MPath(verts, codes)], facecolors=eng, edgecolors="none"),
+            autolim=False,
         )
-        ax.add_patch(PathPatch(MPath(verts, codes), facecolor=eng, edgecolor="none"))
     if len(placed.score):
-        ax.add_collection(LineCollection(list(placed.score), colors=score, linewidths=0.4))
+        ax.add_collection(
+            LineCollection(list(placed.score), colors=score, linewidths=0.4), autolim=False
+        )
     if len(placed.holes):
         t = np.linspace(0, 2 * np.pi, 17)
         circ = [
             np.stack([x + r * np.cos(t), y + r * np.sin(t)], axis=1) for x, y, r in placed.holes
         ]
-        ax.add_collection(LineCollection(circ, colors=cut, linewidths=0.3))
+        ax.add_collection(LineCollection(circ, colors=cut, linewidths=0.3), autolim=False)
     if placed.outers:
-        ax.add_collection(
-            LineCollection(
-                [np.vstack([q := polygon(c, 0.1), q[:1]]) for c in placed.outers],
-                colors=cut,
-                linewidths=0.5,
-            )
-        )
+        rings = [np.vstack([q, q[:1]]) for q in (polygon(c, 0.1) for c in placed.outers)]
+        ax.add_collection(LineCollection(rings, colors=cut, linewidths=0.5), autolim=False)
     ax.set_xlim(-0.01 * width, 1.01 * width)
     ax.set_ylim(-0.01 * height, 1.01 * height)
     ax.set_aspect("equal")

@@ -179,11 +179,28 @@ def hinge_table(layout: Layout, nesting: Nesting | None = None) -> dict[str, Any
     return out
 
 
+def dumps(table: dict[str, Any]) -> str:
+    """JSON text with one hinge (and one strip) per line: readable, diffable, and written
+    by the C encoder (``indent`` would switch json to its slow pure-Python encoder)."""
+    lines = ["{"]
+    keys = list(table)
+    for n, k in enumerate(keys):
+        sep = "," if n < len(keys) - 1 else ""
+        v = table[k]
+        if isinstance(v, list) and v and isinstance(v[0], dict):
+            lines.append(f"{json.dumps(k)}: [")
+            lines.append(",\n".join(json.dumps(x) for x in v))
+            lines.append("]" + sep)
+        else:
+            lines.append(f"{json.dumps(k)}: {json.dumps(v)}{sep}")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
 def write_json(path: str | os.PathLike[str], table: dict[str, Any]) -> Path:
     out = Path(path)
     with atomic_write(out) as fh:
-        json.dump(table, fh, indent=1)
-        fh.write("\n")
+        fh.write(dumps(table))
     return out
 
 

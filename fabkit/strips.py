@@ -852,8 +852,10 @@ def arc_center(p0: FloatArray, p1: FloatArray, bulge: float) -> tuple[FloatArray
 
 def polygon(contour: Contour, tol: float = 0.01) -> FloatArray:
     """The contour as a polygon ``(k, 2)``; arcs sampled with chord error <= ``tol``."""
-    out: list[FloatArray] = []
     P, B = contour.pts, contour.bulge
+    if not B.any():
+        return P
+    out: list[FloatArray] = []
     n = len(P)
     for i in range(n):
         p0, p1, b = P[i], P[(i + 1) % n], float(B[i])
