@@ -11,12 +11,19 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import tempfile
 import time
+from pathlib import Path
 
-import solver
-from fabkit.panel_cad import export_panels
-from fabkit.panels import panel_geometry
+# run as a script, this folder comes first on sys.path, where benchmarks/solver.py would
+# shadow the solver package
+_here = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import solver  # noqa: E402
+from fabkit.panel_cad import export_panels  # noqa: E402
+from fabkit.panels import panel_geometry  # noqa: E402
 
 
 def run(n: int, supports: float | None, repeat: int) -> dict[str, float]:

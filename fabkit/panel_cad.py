@@ -520,6 +520,14 @@ def export_panels(
     t1 = time.perf_counter()
 
     out.mkdir(parents=True, exist_ok=True)
+    stale = sorted(
+        p.name for p in out.glob("P*.step") if p.name not in set(files) and p.stem[1:].isdigit()
+    )
+    if stale:
+        log.warning(
+            "%s holds %d panel files from an earlier export (%s ...), left in place",
+            out, len(stale), stale[0],
+        )  # fmt: skip
     for s, tgt in zip(solids, targets, strict=False):
         _write_step(s, tgt)
     pmax = np.nan_to_num(np.where(np.isfinite(geo.kinks_deg), geo.kinks_deg, 0.0)).max(axis=1)

@@ -208,13 +208,6 @@ class PanelGeometry:
         d = self.plane_offset[e] * sg - self.gap / 2
         return u, d
 
-    def outer_surface(self) -> tuple[FloatArray, float | FloatArray]:
-        """Sphere centres and outer radius, or (planar) points and normals of the outer planes."""
-        if self.radius is None:
-            V = self.mesh.vertices[self.center_vertex]
-            return V + self.radii[1] * self.axis, self.axis
-        return self.centers, self.radii[1]
-
 
 # ---------------------------------------------------------------------- helpers
 def _angle(a: FloatArray, b: FloatArray) -> FloatArray:

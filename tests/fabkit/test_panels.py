@@ -281,3 +281,15 @@ def test_near_cmesh_within_tolerance(off8: solver.CMesh) -> None:
     with pytest.raises(PanelError, match="not a C-mesh within tol 1e-06"):
         panel_geometry(worse, thickness=5.0)
     panel_geometry(worse, thickness=5.0, tol=1e-3)  # accepted with a looser tolerance
+
+
+def test_imports_stay_light() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, fabkit.panels, fabkit.panel_cad, fabkit.commands.export_panels; "
+        "heavy = [m for m in ('cadquery', 'OCP', 'matplotlib') if m in sys.modules]; "
+        "assert not heavy, heavy"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
