@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from solver.io import atomic_write
 
 from .nesting import Placement
-from .strips import Contour, FabricationError, Part, _rigid, polygon
+from .strips import Contour, FabricationError, Part, rigid
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +128,7 @@ def place(parts: Sequence[tuple[Part, Placement]]) -> Placed:
             score.append(r.reshape(-1, 2, 2))
         if p.engrave:
             # one transform for all of a part's engraving
-            eng_p.append(_rigid(np.concatenate([e.pts for e in p.engrave]), pl.rotation, sh))
+            eng_p.append(rigid(np.concatenate([e.pts for e in p.engrave]), pl.rotation, sh))
             eng_b.append(np.concatenate([e.bulge for e in p.engrave]))
             sizes.extend(len(e.pts) for e in p.engrave)
         names.append(p.name)
@@ -444,7 +444,9 @@ def write_png(
         ]
         ax.add_collection(LineCollection(circ, colors=cut, linewidths=0.3), autolim=False)
     if placed.outers:
-        rings = [np.vstack([q, q[:1]]) for q in (polygon(c, 0.1) for c in placed.outers)]
+        # arcs as chords between vertices: the vertices sit at every hinge, so the
+        # chord error is l^2 / 8R (under 0.1 mm for the demo), far below a pixel
+        rings = [np.vstack([c.pts, c.pts[:1]]) for c in placed.outers]
         ax.add_collection(LineCollection(rings, colors=cut, linewidths=0.5), autolim=False)
     ax.set_xlim(-0.01 * width, 1.01 * width)
     ax.set_ylim(-0.01 * height, 1.01 * height)
@@ -454,6 +456,12 @@ def write_png(
         fig.suptitle(title, fontsize=9)
     out = Path(path)
     with atomic_write(out, "wb") as fh:
-        fig.savefig(fh, format="png", dpi=dpi, metadata={"Software": None})
+        fig.savefig(
+            fh,
+            format="png",
+            dpi=dpi,
+            metadata={"Software": None},
+            pil_kwargs={"compress_level": 1},
+        )
     plt.close(fig)
     return out

@@ -99,7 +99,8 @@ def _piece_size(layout: Layout, fs: FlatStrip, a: float, b: float) -> tuple[floa
 
 
 def _fits(size: tuple[float, float], W: float, H: float) -> bool:
-    w, h = size
+    # a micrometre of slack: the contour's bounding box may round past the estimate
+    w, h = size[0] + 1e-3, size[1] + 1e-3
     return (w <= W and h <= H) or (w <= H and h <= W)
 
 
@@ -225,7 +226,7 @@ def nest(
     rest = [b for b in boxes if b[0].kind != "arc"]
     for b in rest:
         p, rot, x0, y0, x1, y1 = b
-        if x1 - x0 > W or y1 - y0 > H:  # needs a quarter turn
+        if x1 - x0 > W + 1e-9 or y1 - y0 > H + 1e-9:  # needs a quarter turn
             rot += math.pi / 2
             x0, y0, x1, y1 = bbox(p.outer.transformed(rot, (0.0, 0.0)))
         items.append((x1 - x0, y1 - y0, [(p, rot, -x0, -y0)]))

@@ -67,7 +67,7 @@ class Contour:
 
     def transformed(self, rot: float, shift: tuple[float, float]) -> Contour:
         """Rotated by ``rot`` radians about the origin, then shifted (bulges are invariant)."""
-        return Contour(_rigid(self.pts, rot, shift), self.bulge)
+        return Contour(rigid(self.pts, rot, shift), self.bulge)
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ class Options:
 
 
 # ------------------------------------------------------------------ frames
-def _rigid(pts: FloatArray, rot: float, shift: tuple[float, float]) -> FloatArray:
+def rigid(pts: FloatArray, rot: float, shift: tuple[float, float]) -> FloatArray:
     c, s = math.cos(rot), math.sin(rot)
     out = np.empty_like(pts)
     out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + shift[0]

@@ -1,0 +1,108 @@
+"""Benchmark: strip export (issue #4), run by hand: ``python benchmarks/strips.py``.
+
+Target: a 10,000-node mesh exported in <= 20 s (``fabkit export strips`` with the
+default options: score hinges, labels, 600 x 400 mm sheets, DXF + SVG + PNG per
+sheet, hinges.json, assembly.json/.md). Meshes: ``solver.demo_mesh(n, n)``, an
+offset K-net with circular collapse (l = 20 mm, R = 538 mm), and
+``solver.knet(n, n)`` (straight collapse). Each row times the stages
+separately (best of ``--repeat``) and then the whole export once more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# run as a script, this folder comes first on sys.path, where benchmarks/solver.py would
+# shadow the solver package
+_here = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import solver  # noqa: E402
+from fabkit import dxf, hinges  # noqa: E402
+from fabkit.assembly import export_strips  # noqa: E402
+from fabkit.nesting import nest  # noqa: E402
+from fabkit.strips import Options, check_options, flatten  # noqa: E402
+
+
+def stages(mesh: solver.CMesh, opt: Options, out: Path) -> dict[str, float]:
+    T = time.perf_counter
+    t0 = T()
+    metrics = solver.check(mesh)
+    lay = flatten(mesh, metrics, opt)
+    check_options(lay)
+    t1 = T()
+    ne = nest(lay)
+    t2 = T()
+    table = hinges.hinge_table(lay, ne)
+    hinges.write_json(out / "hinges.json", table)
+    t3 = T()
+    placed = [dxf.place(sh.parts) for sh in ne.sheets]
+    for i, (sh, p) in enumerate(zip(ne.sheets, placed, strict=True)):
+        dxf.write_dxf(out / f"s{i}.dxf", p, None, (0, 0, sh.width, sh.height))
+    t4 = T()
+    for i, (sh, p) in enumerate(zip(ne.sheets, placed, strict=True)):
+        dxf.write_svg(out / f"s{i}.svg", p, sh.width, sh.height)
+        dxf.write_png(out / f"s{i}.png", p, sh.width, sh.height)
+    t5 = T()
+    size = sum(f.stat().st_size for f in out.glob("s*.dxf")) / 1e6
+    return {
+        "strips": len(lay.strips),
+        "pieces": len(ne.parts),
+        "sheets": len(ne.sheets),
+        "engraved": sum(p.n_engrave for p in placed),
+        "dxf_mb": size,
+        "flatten": t1 - t0,
+        "parts+nest": t2 - t1,
+        "hinges": t3 - t2,
+        "dxf": t4 - t3,
+        "previews": t5 - t4,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 50, 100])
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--hinge", default="score", choices=["hole", "slot", "score"])
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    opt = Options(hinge=args.hinge)  # type: ignore[arg-type]
+    print(
+        f"{'mesh':>14} {'nodes':>6} {'strips':>6} {'pieces':>6} {'sheets':>6} {'labels':>7} "
+        f"{'DXF MB':>7} {'flat s':>7} {'nest s':>7} {'hinge s':>7} {'dxf s':>6} "
+        f"{'prev s':>6} {'export s':>8}"
+    )
+    for n in args.sizes:
+        for name, mesh in (
+            ("demo", solver.demo_mesh(n, n)),
+            ("knet", solver.knet(n, n, length=20.0, step=0.02)),
+        ):
+            best: dict[str, float] = {}
+            for _ in range(args.repeat):
+                with tempfile.TemporaryDirectory() as tmp:
+                    row = stages(mesh, opt, Path(tmp))
+                if not best or sum(v for k, v in row.items() if k in ("flatten", "dxf")) < sum(
+                    v for k, v in best.items() if k in ("flatten", "dxf")
+                ):
+                    best = row
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                export_strips(mesh, tmp, opt)
+                total = time.perf_counter() - t0
+            print(
+                f"{name + f' {n}x{n}':>14} {mesh.n_vertices:>6} {best['strips']:>6} "
+                f"{best['pieces']:>6} {best['sheets']:>6} {best['engraved']:>7} "
+                f"{best['dxf_mb']:>7.1f} {best['flatten']:>7.2f} {best['parts+nest']:>7.2f} "
+                f"{best['hinges']:>7.2f} {best['dxf']:>6.2f} {best['previews']:>6.2f} "
+                f"{total:>8.2f}"
+            )
+    print("target: 10,000 nodes (100x100) exported in <= 20 s")
+
+
+if __name__ == "__main__":
+    main()
