@@ -104,6 +104,7 @@ def summary(layout: Layout, nesting: Nesting, per_strip: bool) -> dict[str, Any]
             "edge_length": layout.edge_length,
         },
         "band": layout.kind,
+        "wider_sense": layout.wider_sense,
         "options": {
             "width": layout.width,
             "margin": layout.margin,
@@ -175,7 +176,14 @@ def markdown(a: dict[str, Any], title: str = "strips") -> str:
         f"| mesh | {m['kind']}, {m['vertices']} vertices, {m['faces']} faces |",
         f"| edge length l | {m['edge_length']:.4f} {u} |",
         f"| collapse radius R | {R} |",
-        f"| band | {a['band']} |",
+        f"| band | {a['band']}"
+        + (
+            f" (hex C-mesh in the wider sense, Lemma 4.1: edge lengths "
+            f"{', '.join(f'{x:.4g}' for x in a['wider_sense']['lengths'])} {u})"
+            if a.get("wider_sense")
+            else ""
+        )
+        + " |",
         f"| strip width / end margin | {o['width']:.3f} / {o['margin']:.3f} {u} |",
         f"| kerf | {o['kerf']:g} {u} |",
         f"| strips / pieces | {a['strips']} / {a['pieces']} |",

@@ -266,3 +266,30 @@ def test_labels_lie_inside_their_strip(demo: solver.CMesh) -> None:
             q = Polygon(S.polygon(e))
             assert band.contains(q)
             assert not any(q.intersects(h) for h in holes)
+
+
+def test_hex_in_the_wider_sense_gets_polyline_bands() -> None:
+    """Lemma 4.1: two edge lengths, all angles 90 deg (a flat brick wall with normals +z)."""
+    from solver.constructions import grid_faces
+
+    r, c = 9, 8
+    i, j = np.meshgrid(np.arange(r), np.arange(c), indexing="ij")
+    V = np.stack([i.ravel() * 20.0, j.ravel() * 12.0, 0.0 * i.ravel()], axis=1)
+    quad = solver.CMesh(V, grid_faces(r, c), np.tile([0.0, 0.0, 1.0], (r * c, 1)))
+    hexm = solver.brickwall(quad)
+    met = solver.check(hexm)
+    assert not met.is_cmesh  # two edge lengths
+    ws = S.wider_sense(hexm)
+    assert ws is not None and ws["lengths"] == pytest.approx([12.0, 20.0]) and ws["radius"] is None
+    lay = _layout(hexm, glued=0)
+    assert lay.kind == "polyline" and not lay.forced
+    for fs in lay.strips:
+        L = np.linalg.norm(V[fs.nodes[1:]] - V[fs.nodes[:-1]], axis=1)
+        assert np.allclose(np.diff(fs.stations), L, atol=1e-9)
+        assert set(np.round(L, 9)) <= {12.0, 20.0}
+        p = _whole(lay, fs)
+        assert S.area(p.outer) == pytest.approx(fs.length * lay.width, rel=1e-9)
+    # a generic perturbation is neither
+    V2 = hexm.vertices.copy()
+    V2[10, 2] += 1.0
+    assert S.wider_sense(hexm.with_vertices(V2)) is None
