@@ -64,8 +64,8 @@ STATUS_MESSAGES: dict[int, str] = {
 }
 
 
-#: from this many free variables on, factorisations are reused as CG preconditioners
-REUSE_FROM = 60000
+#: the smallest factor by which a very successful step shrinks the damping (Nielsen uses 1/3)
+MU_SHRINK = 0.1
 
 
 # -------------------------------------------------------------------- problem
@@ -282,7 +282,11 @@ class LinearSolver:
     """
 
     def __init__(
-        self, ne: NormalEquations, method: str = "qdldl", reuse: bool = False, max_cg: int = 20
+        self,
+        ne: NormalEquations,
+        method: str = "qdldl",
+        reuse: bool = False,
+        max_cg: int = 20,
     ) -> None:
         if method not in ("qdldl", "splu"):
             raise SolverError(f"`linear_solver` must be 'qdldl' or 'splu', got {method!r}")
@@ -290,7 +294,9 @@ class LinearSolver:
         self.method = method
         self.reuse = reuse and method == "qdldl"
         self.max_cg = max_cg
+        self.refine = 2
         self._qd: Any = None
+        self._direct: Callable[[FloatArray], FloatArray] | None = None
         self.factorisations = 0
         self.cg_iterations = 0
 
@@ -306,12 +312,14 @@ class LinearSolver:
         bn = float(np.linalg.norm(b))
         if bn == 0.0:
             return np.zeros_like(b)
-        x = np.asarray(self._qd.solve(b), dtype=np.float64)
+        direct = self._direct
+        assert direct is not None
+        x = direct(b)
         r = b - mv(x)
         for _ in range(self.max_cg):
             if float(np.linalg.norm(r)) <= rtol * bn:
                 return x
-            z = np.asarray(self._qd.solve(r), dtype=np.float64)
+            z = direct(r)
             if _ == 0:
                 p = z
                 rz = float(np.dot(r, z))
@@ -336,7 +344,7 @@ class LinearSolver:
         if self.method == "qdldl":
             import qdldl
 
-            if self.reuse and self._qd is not None:
+            if self.reuse and self._direct is not None:
                 h = self._pcg(A, d[self.ne.diag], b, rtol)
                 if h is not None and np.all(np.isfinite(h)):
                     return h
@@ -345,7 +353,24 @@ class LinearSolver:
                 self._qd = qdldl.Solver(A, upper=True)
             else:
                 self._qd.update(A, upper=True)
-            return np.asarray(self._qd.solve(b), dtype=np.float64)
+            qd = self._qd
+
+            def direct(v: FloatArray) -> FloatArray:
+                return np.asarray(qd.solve(v), dtype=np.float64)
+
+            self._direct = direct
+            h = direct(b)
+            # iterative refinement: with little damping the systems are nearly singular
+            # (rigid motions, the C-mesh family's soft modes) and LDL^T loses digits
+            AT = A.T
+            dvec = d[self.ne.diag]
+            bn = float(np.linalg.norm(b))
+            for _ in range(self.refine):
+                res = b - (A @ h + AT @ h - dvec * h)
+                if not float(np.linalg.norm(res)) > 1e-14 * bn:
+                    break
+                h = h + direct(res)
+            return h
         from scipy.sparse.linalg import splu
 
         self.factorisations += 1
@@ -504,7 +529,7 @@ def solve(
     mu0: float = 1e-10,
     callback: Callback | None = None,
     linear_solver: str = "qdldl",
-    reuse_factor: bool | None = None,
+    reuse_factor: bool = False,
 ) -> SolveResult:
     """Optimise ``mesh`` for ``terms`` by sparse Levenberg-Marquardt (§2.1).
 
@@ -533,10 +558,10 @@ def solve(
         Called with an intermediate :class:`SolveResult` after every iteration;
         raising ``StopIteration`` stops with status -1.
     linear_solver : "qdldl" or "splu"
-    reuse_factor : bool, optional
+    reuse_factor : bool
         Precondition CG with the previous factorisation and refactor only when
-        CG stalls (qdldl only); False factors every system. Default: on from
-        :data:`REUSE_FROM` free variables, where a factorisation costs seconds.
+        CG stalls (qdldl only). Off by default: the inexact steps cost more LM
+        iterations than the factorisations they save (measured at 5k and 20k).
 
     Returns
     -------
@@ -560,7 +585,17 @@ def solve(
         fixed_vertices=fixed_vertices,
     )
     return _lm(
-        prob, max_iter, ctol, ftol, xtol, gtol, mu0, callback, linear_solver, reuse_factor, t0
+        prob,
+        max_iter,
+        ctol,
+        ftol,
+        xtol,
+        gtol,
+        mu0,
+        callback,
+        linear_solver,
+        reuse_factor,
+        t0,
     )
 
 
@@ -574,14 +609,14 @@ def _lm(
     mu0: float,
     callback: Callback | None,
     linear_solver: str,
-    reuse_factor: bool | None,
+    reuse_factor: bool,
     t0: float,
 ) -> SolveResult:
     vars_ = prob.vars
     res = prob.residuals
     free = vars_.free
     ne = NormalEquations(res, vars_)
-    reuse = vars_.n_free >= REUSE_FROM if reuse_factor is None else bool(reuse_factor)
+    reuse = bool(reuse_factor)
     lin = LinearSolver(ne, linear_solver, reuse=reuse)
     log.debug(
         "LM: %d variables (%d free), %d residuals, nnz(J^T J upper) = %d",
@@ -705,7 +740,7 @@ def _lm(
                 x = xn
                 blocks = bn
                 fresh = True
-                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                mu *= max(MU_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 break
             mu *= nu
