@@ -32,7 +32,16 @@ from solver.progress import progress
 
 from . import dxf, hinges
 from .nesting import Nesting, nest, single
-from .strips import FabricationError, Layout, Options, area, check_options, flatten, perimeter
+from .strips import (
+    FabricationError,
+    Layout,
+    Options,
+    area,
+    check_options,
+    flatten,
+    in_millimetres,
+    perimeter,
+)
 
 log = logging.getLogger(__name__)
 
@@ -289,6 +298,7 @@ def export_strips(
         ``source``.
     """
     out = Path(out_dir)
+    mesh = in_millimetres(mesh)
     metrics = solver.check(mesh, tol=tol)
     layout = flatten(mesh, metrics, options, force=force)
     check_options(layout)

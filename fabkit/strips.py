@@ -356,6 +356,38 @@ class Layout:
     wider_sense: dict[str, Any] | None = None
 
 
+#: millimetres per unit, for meshes not drawn in mm (DXF files here are always mm)
+MM_PER_UNIT: dict[str, float] = {
+    "mm": 1.0,
+    "millimeter": 1.0,
+    "millimetre": 1.0,
+    "cm": 10.0,
+    "m": 1000.0,
+    "meter": 1000.0,
+    "metre": 1000.0,
+    "um": 1e-3,
+    "in": 25.4,
+    "inch": 25.4,
+    "ft": 304.8,
+}
+
+
+def in_millimetres(mesh: CMesh) -> CMesh:
+    """``mesh`` scaled to mm (normals unchanged); a unit we do not know is an error, since a
+    wrong scale wastes a sheet."""
+    f = MM_PER_UNIT.get(mesh.units.strip().lower())
+    if f is None:
+        raise FabricationError(
+            f"unknown mesh unit {mesh.units!r}; use one of {', '.join(sorted(MM_PER_UNIT))}"
+        )
+    if f == 1.0 and mesh.units == "mm":
+        return mesh
+    log.info("mesh in %s: scaled by %g to mm", mesh.units, f)
+    return CMesh(
+        mesh.vertices * f, mesh.faces, mesh.normals, "mm", mesh.kind, mesh.metadata, mesh.extra
+    )
+
+
 def collapse_kind(metrics: Metrics) -> tuple[Kind, float | None]:
     """The band kind for a mesh: straight and arc need an exact C-mesh (Def. 2.3)."""
     if metrics.is_cmesh and metrics.collapse == "straight":

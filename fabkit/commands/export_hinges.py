@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..hinges import hinge_table, write_csv, write_json
     from ..nesting import nest, parse_sheet, single
-    from ..strips import FabricationError, check_options, flatten
+    from ..strips import FabricationError, check_options, flatten, in_millimetres
 
     out = Path(args.out)
     ext = out.suffix.lower()
@@ -43,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     sheet = parse_sheet(args.sheet)
     mesh = solver.read(args.mesh)
     try:
+        mesh = in_millimetres(mesh)
         metrics = solver.check(mesh, tol=args.tol)
         layout = flatten(mesh, metrics, options_from(args), force=args.force)
         check_options(layout)

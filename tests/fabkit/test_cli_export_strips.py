@@ -167,3 +167,20 @@ def test_demo_stage(tmp_path: Path) -> None:
     assert any("station spacing" in ln for ln in lines)
     assert (tmp_path / "strips" / "assembly.md").exists()
     assert list((tmp_path / "strips").glob("sheet-*.dxf"))
+
+
+def test_mesh_in_metres_is_cut_in_millimetres(tmp_path: Path) -> None:
+    k = solver.knet(6, 5, length=20.0)
+    m = solver.CMesh(k.vertices / 1000.0, k.faces, k.normals, units="m")
+    f = tmp_path / "k_m.cmesh.json"
+    solver.write(m, f)
+    assert main(["export", "strips", str(f), "-o", str(tmp_path / "o"), "-q"]) == 0
+    a = json.loads((tmp_path / "o" / "assembly.json").read_text())
+    assert a["units"] == "mm" and a["mesh"]["edge_length"] == pytest.approx(20.0)
+    h = json.loads((tmp_path / "o" / "hinges.json").read_text())
+    assert h["strips"][0]["stations"][1] - h["strips"][0]["stations"][0] == pytest.approx(20.0)
+    bad = solver.CMesh(k.vertices, k.faces, k.normals, units="furlong")
+    solver.write(bad, tmp_path / "b.cmesh.json")
+    assert (
+        main(["export", "strips", str(tmp_path / "b.cmesh.json"), "-o", str(tmp_path / "p")]) == 2
+    )
