@@ -108,3 +108,29 @@ def test_parse_sheet() -> None:
     for bad in ("600", "ax4", "0x10", "-3x4"):
         with pytest.raises(S.FabricationError, match="sheet size"):
             N.parse_sheet(bad)
+
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    rows=st.integers(3, 30),
+    cols=st.integers(3, 12),
+    angle=st.floats(40.0, 140.0),
+    offset=st.sampled_from([0.0, -30.0, 40.0]),
+    width=st.floats(4.0, 14.0),
+    kerf=st.sampled_from([0.0, 0.2]),
+    sheet=st.sampled_from([(600.0, 400.0), (300.0, 200.0)]),
+)
+def test_random_meshes_nest_without_overlap(rows, cols, angle, offset, width, kerf, sheet):  # type: ignore[no-untyped-def]
+    mesh = solver.knet(rows, cols, length=20.0, step=0.05, angle=angle)
+    if offset:
+        mesh = solver.offset(mesh, offset)
+    lay = _layout(mesh, width=width, kerf=kerf)
+    ne = N.nest(lay, sheet, 5.0)
+    _check_sheets(ne)
+    for p in ne.parts:
+        assert S.area(p.outer) > 0

@@ -293,3 +293,21 @@ def test_hex_in_the_wider_sense_gets_polyline_bands() -> None:
     V2 = hexm.vertices.copy()
     V2[10, 2] += 1.0
     assert S.wider_sense(hexm.with_vertices(V2)) is None
+
+
+def test_polyline_kerf_is_the_mitre_offset(knet: solver.CMesh) -> None:
+    """Forced polyline bands: the drawn contour is the nominal band grown by k/2."""
+    pytest.importorskip("shapely")
+    from shapely.geometry import Polygon
+
+    V = knet.vertices.copy()
+    V[20] += 0.5
+    bad = knet.with_vertices(V)
+    met = solver.check(bad)
+    nominal = S.flatten(bad, met, S.Options(kerf=0.0), force=True)
+    grown = S.flatten(bad, met, S.Options(kerf=0.4), force=True)
+    for a, b in zip(nominal.strips, grown.strips, strict=True):
+        pa = Polygon(S.polygon(_whole(nominal, a).outer))
+        pb = Polygon(S.polygon(_whole(grown, b).outer))
+        ref = pa.buffer(0.2, join_style="mitre", mitre_limit=10.0)
+        assert pb.symmetric_difference(ref).area < 1e-6 * ref.area
