@@ -652,7 +652,7 @@ def _lm(
     def finite(bl: list[tuple[FloatArray, FloatArray]]) -> bool:
         return all(np.all(np.isfinite(r)) and np.all(np.isfinite(J)) for r, J in bl)
 
-    def make_result(st: int, msg: str) -> SolveResult:
+    def make_result(st: int, msg: str, nit: int | None = None) -> SolveResult:
         c = costs_of(blocks, weights) if blocks else [0.0] * len(res)
         viol = {
             rr.name: float(np.max(np.abs(r), initial=0.0))
@@ -663,7 +663,7 @@ def _lm(
         return SolveResult(
             x=x.copy(),
             cost=float(sum(c)),
-            nit=it,
+            nit=it if nit is None else nit,
             nfev=nfev,
             status=st,
             message=msg,
@@ -767,17 +767,13 @@ def _lm(
             "" if accepted else "  (no decrease)",
         )
         if not accepted:
+            # no step decreases the cost: stationary once the weights are final
             status = 3 if settled else -3
-            if status == 3:
-                it += 1
-                break
             break
         if callback is not None:
-            nb = blocks
             try:
-                callback(make_result(0, "in progress"))
+                callback(make_result(0, "in progress", it + 1))
             except StopIteration:
-                blocks = nb
                 it += 1
                 status = -1
                 break

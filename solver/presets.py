@@ -331,34 +331,124 @@ def split_hex_cmesh(
 
 
 # ------------------------------------------------------------------ Fig. 26
+def _trefoil(t: FloatArray) -> FloatArray:
+    a = 2 * np.pi * t
+    return np.stack(
+        [np.sin(a) + 2 * np.sin(2 * a), np.cos(a) - 2 * np.cos(2 * a), -np.sin(3 * a)], axis=-1
+    )
+
+
+def _closed_frame(
+    samples: int = 4000,
+) -> tuple[FloatArray, float, FloatArray, FloatArray, FloatArray]:
+    """A periodic normal frame along the trefoil: rotation-minimising (double reflection,
+    Wang et al. 2008) with its holonomy angle spread evenly so that it closes.
+
+    Returns ``(arc length (k,), total length, points, U, W)``.
+    """
+    t = np.arange(samples) / samples
+    P = _trefoil(t)
+    T = normalize(np.roll(P, -1, axis=0) - np.roll(P, 1, axis=0))
+    U = np.empty_like(T)
+    U[0] = normalize(np.cross(T[0], [0.0, 0.0, 1.0])[None])[0]
+    u_end = U[0]
+    for i in range(samples):
+        j = (i + 1) % samples
+        v1 = P[j] - P[i]
+        c1 = float(v1 @ v1)
+        rL = U[i] - (2 / c1) * float(v1 @ U[i]) * v1
+        tL = T[i] - (2 / c1) * float(v1 @ T[i]) * v1
+        v2 = T[j] - tL
+        c2 = float(v2 @ v2)
+        u = rL - (2 / c2) * float(v2 @ rL) * v2 if c2 > 0 else rL
+        if j == 0:
+            u_end = u
+        else:
+            U[j] = u
+    W = np.cross(T, U)
+    phi = math.atan2(float(u_end @ W[0]), float(u_end @ U[0]))
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    s = np.r_[0.0, np.cumsum(seg)[:-1]]
+    total = float(seg.sum())
+    ang = -phi * s / total
+    U2 = np.cos(ang)[:, None] * U + np.sin(ang)[:, None] * W
+    return s, total, P, U2, np.cross(T, U2)
+
+
+def trefoil_tube(
+    along: int = 100, around: int = 16, *, radius: float = 0.35, length: float = 20.0
+) -> CMesh:
+    """A hex mesh on the closed pipe around a trefoil knot (torus topology), unscaled init.
+
+    Diamond lattice on the tube: vertex (a, b), a + b even, sits at arc length
+    ``a L / along`` and angle ``2 pi b / around`` around the spine (pipe radius
+    ``radius`` in units of the knot's scale); of the quads (a,b), (a+1,b+1),
+    (a,b+2), (a-1,b+1) every other edge of one family is deleted (the brick
+    wall of §4.2.1, done on the closed tube), leaving ``along * around / 2``
+    vertices of valence 3. Scaled so that the mean edge length is ``length``.
+    """
+    if along < 4 or around < 4 or along % 2 or around % 2:
+        raise MeshError("`along` and `around` must be even numbers >= 4")
+    if not (0 < radius < 0.6):
+        raise MeshError(f"`radius` must be in (0, 0.6) knot units (no self-overlap), got {radius}")
+    s, total, P, U, W = _closed_frame()
+    a, b = np.meshgrid(np.arange(along), np.arange(around), indexing="ij")
+    keep = (a + b) % 2 == 0
+    A, B = a[keep], b[keep]
+    idx = np.full((along, around), -1, dtype=np.int64)
+    idx[A, B] = np.arange(len(A))
+    sv = A * total / along
+    th = B * 2 * np.pi / around
+    ss = np.r_[s, total]
+
+    def interp(X: FloatArray) -> FloatArray:
+        XX = np.vstack([X, X[:1]])
+        return np.stack([np.interp(sv, ss, XX[:, k]) for k in range(3)], axis=1)
+
+    Uc, Wc = normalize(interp(U)), normalize(interp(W))
+    nrm = np.cos(th)[:, None] * Uc + np.sin(th)[:, None] * Wc
+    V = interp(P) + radius * nrm
+    aa, bb = np.meshgrid(np.arange(along), np.arange(1, around, 2), indexing="ij")
+    ok = (aa + bb) % 2 == 0
+    aa, bb = aa[ok], bb[ok]
+    ring = [(-1, 1), (-2, 0), (-1, -1), (0, 0), (1, 1), (0, 2)]
+    H = np.stack([idx[(aa + da) % along, (bb + db) % around] for da, db in ring], axis=1)
+    from .geometry import vertex_area_vectors
+
+    if np.sum(vertex_area_vectors(V, H) * nrm) < 0:
+        H = H[:, ::-1].copy()
+    E = CMesh(V, H).edges
+    lbar = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+    return CMesh(
+        V * length / lbar,
+        H,
+        nrm,
+        metadata={
+            "construction": {
+                "name": "trefoil-tube",
+                "along": along,
+                "around": around,
+                "radius_knot_units": radius,
+                "length": length,
+            }
+        },
+    )
+
+
 def trefoil_hex(
-    rows: int = 12,
-    cols: int = 10,
+    along: int = 100,
+    around: int = 16,
     *,
+    radius: float = 0.35,
     length: float = 20.0,
-    radius: float = 75.0,
-    angle: float = 15.0,
-    spine_length: float = 1500.0,
     **options: Any,
 ) -> SolveResult:
-    """Fig. 26 (partly): a hex C-mesh on a patch of a pipe around a trefoil knot.
+    """Fig. 26: a hex C-mesh on the closed pipe around a trefoil knot.
 
-    A quad initialisation on the trefoil pipe (§3.4.2) is thinned to a brick
-    wall (§4.2.1) and optimised for the C-mesh constraints only (Table 2).
-    :func:`solver.pipe` builds patches, not closed tubes, so this covers a part
-    of the knot's pipe, not the whole tube of the paper's figure.
+    :func:`trefoil_tube` (800 vertices by default; the paper's has 804) is
+    optimised for the C-mesh constraints only, with weights 1 (Table 2).
     """
-    init = pipe(
-        rows,
-        cols,
-        length=length,
-        radius=radius,
-        angle=angle,
-        spine="trefoil",
-        spine_length=spine_length,
-    )
-    hexm = brickwall(init)
-    return make_cmesh(hexm, **options)
+    return make_cmesh(trefoil_tube(along, around, radius=radius, length=length), **options)
 
 
 def wider_sense_report(mesh: CMesh, edge_class: ArrayLike) -> dict[str, Any]:

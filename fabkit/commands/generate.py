@@ -81,7 +81,7 @@ GENERATORS: dict[str, tuple[str, Generator]] = {
         lambda a: _solved("split-hex", a),
     ),
     "trefoil-hex": (
-        "Fig. 26: hex C-mesh on a trefoil-knot pipe patch",
+        "Fig. 26: hex C-mesh on the closed pipe around a trefoil knot",
         lambda a: _solved("trefoil-hex", a),
     ),
 }

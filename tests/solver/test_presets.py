@@ -112,8 +112,16 @@ def test_vertex_split_with_length_ratio() -> None:
 def test_trefoil_hex() -> None:
     res = trefoil_hex()
     assert res.status == 1 and res.mesh.kind == "hex"
-    assert solver.check(res.mesh, tol=1e-8).is_cmesh
-    assert _min_vertex_gap(res.mesh) > 0.2 * res.length[0]
+    m = res.mesh
+    assert m.n_vertices == 800 and len(m.interior_vertices) == 800  # a closed tube
+    assert np.all(m.valence == 3)
+    assert solver.check(m, tol=1e-8).is_cmesh
+    assert _min_vertex_gap(m) > 0.2 * res.length[0]
+    # no face flipped: every hexagon's area vector agrees with its vertices' normals
+    from solver.geometry import face_area_vectors
+
+    fa = face_area_vectors(m.vertices, m.faces)
+    assert np.all(np.einsum("ij,ij->i", fa, m.normals[m.faces].sum(axis=1)) > 0)
 
 
 def test_make_cmesh_rejects_bad_reference(tmp_path) -> None:  # type: ignore[no-untyped-def]
