@@ -31,6 +31,7 @@ positive counter-clockwise). Outer contours run counter-clockwise.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from dataclasses import dataclass, field
@@ -159,6 +160,7 @@ class PolylineFrame(Frame):
     ) -> None:
         self.kind = kind
         self.s = stations
+        self._sl: list[float] = stations.tolist()
         self.P = P
         self.N = N
         self.delta = delta
@@ -166,14 +168,14 @@ class PolylineFrame(Frame):
         self._lines: dict[tuple[int, int, float], tuple[FloatArray, FloatArray]] = {}
 
     def _seg(self, s: float) -> int:
-        n = len(self.s)
+        n = len(self._sl)
         if n < 2:
             return 0
-        return int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, n - 2))
+        return min(max(bisect.bisect_right(self._sl, s) - 1, 0), n - 2)
 
     def _frame(self, s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         j = self._seg(s)
-        s0, s1 = self.s[j], self.s[j + 1]
+        s0, s1 = self._sl[j], self._sl[j + 1]
         t = (s - s0) / (s1 - s0)
         P = (1 - t) * self.P[j] + t * self.P[j + 1]
         if t <= 0:
@@ -182,7 +184,7 @@ class PolylineFrame(Frame):
             N = self.N[j + 1]
         else:
             N = (1 - t) * self.N[j] + t * self.N[j + 1]
-            N = N / np.linalg.norm(N)
+            N = N / math.hypot(N[0], N[1])
         T = np.array([N[1], -N[0]])
         return P, T, N
 
@@ -787,7 +789,9 @@ def make_part(
         a, b = verts[j], verts[(j + 1) % len(verts)]
         if a[2] != 0 and a[2] == b[2] and not _notch_jump(verts, j):
             bul[j] = frame.bulge(a[1], b[1])
-    outer = Contour(pts, bul)
+    # no zero-length segments (some laser programs stumble on them)
+    keep = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1) > 1e-9
+    outer = Contour(pts[keep], bul[keep])
 
     holes = np.zeros((0, 3))
     score = np.zeros((0, 2, 2))

@@ -311,3 +311,14 @@ def test_polyline_kerf_is_the_mitre_offset(knet: solver.CMesh) -> None:
         pb = Polygon(S.polygon(_whole(grown, b).outer))
         ref = pa.buffer(0.2, join_style="mitre", mitre_limit=10.0)
         assert pb.symmetric_difference(ref).area < 1e-6 * ref.area
+
+
+@pytest.mark.parametrize("margin", [0.0, 3.0])
+def test_no_zero_length_segments(knet: solver.CMesh, margin: float) -> None:
+    for style in ("score", "slot"):
+        if style == "slot" and margin == 0.0:
+            continue
+        lay = _layout(knet, margin=margin, hinge=style)
+        for fs in lay.strips:
+            P = _whole(lay, fs).outer.pts
+            assert np.all(np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1) > 1e-6)
