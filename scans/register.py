@@ -160,6 +160,23 @@ def _estimate_scale(
     return T
 
 
+def _pca_candidates(S: FloatArray, D: FloatArray) -> list[tuple[FloatArray, str]]:
+    """The 4 proper rotations taking the scan's principal axes onto the design's."""
+    cs, cd = S.mean(axis=0), D.mean(axis=0)
+    _, _, As = np.linalg.svd(S - cs, full_matrices=False)
+    _, _, Ad = np.linalg.svd(D - cd, full_matrices=False)
+    out = []
+    for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        R = Ad.T @ np.diag([sx, sy, 1.0]) @ As
+        if np.linalg.det(R) < 0:
+            R = Ad.T @ np.diag([sx, sy, -1.0]) @ As
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = cd - R @ cs
+        out.append((T, f"principal axes {sx:+d}{sy:+d}"))
+    return out
+
+
 def register(
     scan: FloatArray,
     design_points: FloatArray,
@@ -174,6 +191,7 @@ def register(
     flips: bool = True,
     ransac_iterations: int = 30_000,
     give_up: float = 0.2,
+    lattice_rounds: int = 4,
 ) -> Registration:
     """Register ``scan`` (mm) to the design model sampled as ``design_points``.
 
@@ -190,6 +208,8 @@ def register(
     flips : also try the winner composed with 180-degree turns about the
         design's principal axes (symmetric flips).
     give_up : when no candidate reaches this fitness, stop early (no fine ICP).
+    lattice_rounds : rounds of shifted restarts (by half and whole edges along the
+        design's principal axes) around the winner, while they raise the fitness.
     """
     import open3d
 
@@ -222,6 +242,26 @@ def register(
     fine_src = _cloud(Pf)
     tgt_fine = _cloud(design_points, design_normals)
 
+    # the shape level: at voxel l the walls blur into one sheet, so ICP aligns the overall
+    # surface first, before the repetitive walls can lock it onto a shifted lattice
+    src_l = src_full.voxel_down_sample(length)
+    tgt_l = _cloud(design_points).voxel_down_sample(length)
+    for pc in (src_l, tgt_l):
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * length, max_nn=30))
+    Pq = Pm if len(Pm) <= 5000 else Pm[rng.choice(len(Pm), 5000, replace=False)]
+
+    def refine_local(T: FloatArray) -> tuple[FloatArray, float]:
+        T = _icp(src, tgt, T, [2 * v, v], v / 2, 15)
+        return T, evaluate(tree, Pq, T, tau)[0]
+
+    def refine(T: FloatArray) -> tuple[FloatArray, float]:
+        T = _icp(src_l, tgt_l, T, [6 * length, 3 * length, 1.5 * length], length, 30)
+        return refine_local(T)
+
+    def refine_medium(T: FloatArray) -> tuple[FloatArray, float]:
+        T = _icp(src_m, tgt_m, T, [v / 2, v / 4], tau / 2, 15)
+        return T, evaluate(tree, Pm, T, tau)[0]
+
     cands: list[tuple[FloatArray, str]] = []
     for k in range(seeds):
         o3d.utility.random.seed(int(seed + k))
@@ -241,14 +281,14 @@ def register(
             reg.RANSACConvergenceCriteria(ransac_iterations, 0.999),
         )
         cands.append((np.asarray(res.transformation).copy(), f"ransac seed {seed + k}"))
+    # principal-axes alignments: the overall shape is distinctive where the repetitive
+    # strip pattern makes FPFH correspondences ambiguous
+    cands.extend(_pca_candidates(np.asarray(src.points), np.asarray(tgt.points)))
 
-    def refine(T: FloatArray) -> tuple[FloatArray, float]:
-        T = _icp(src, tgt, T, [2 * v, v], v / 2, 20)
-        T = _icp(src_m, tgt_m, T, [v / 2, v / 4], tau / 2, 15)
-        return T, evaluate(tree, Pm, T, tau)[0]
-
+    t0 = time.perf_counter()
     refined = [(*refine(T), name) for T, name in cands]
     refined.sort(key=lambda r: -r[1])
+    log.debug("refined %d candidates in %.1f s", len(cands), time.perf_counter() - t0)
     if refined[0][1] < give_up:
         # nothing fits even roughly: a different object; skip the costly fine stages
         T = refined[0][0]
@@ -256,17 +296,40 @@ def register(
         info = [{"source": n, "fitness": f, "angle_to_best_deg": 0.0, "different": False}
                 for _, f, n in refined]  # fmt: skip
         return Registration(T, 1.0, fit, rmse, 0.0, 0.0, tau, v, info)
+    # lattice search: the strip pattern repeats every edge, so ICP can lock onto a pose
+    # shifted by whole cells; try shifted starts around the winner while that helps
+    c = design_points.mean(axis=0)
+    _, _, axes = np.linalg.svd(design_points - c, full_matrices=False)
+    t0 = time.perf_counter()
+    for _round in range(lattice_rounds):
+        best_T, best_f, best_name = refined[0]
+        if best_f > 0.97:
+            break
+        trials = []
+        for ax in (axes[0], axes[1]):
+            for step in (-1.0, -0.5, 0.5, 1.0):
+                S = np.eye(4)
+                S[:3, 3] = step * length * ax
+                trials.append(refine_local(S @ best_T))
+        Tn, fn = max(trials, key=lambda r: r[1])
+        if fn <= best_f + 0.01:
+            break
+        refined.insert(0, (Tn, fn, f"{best_name}, lattice shift"))
+    log.debug("lattice search %.1f s", time.perf_counter() - t0)
+    # the winner at the medium level; clearly competing candidates are judged the same way
+    refined[0] = (*refine_medium(refined[0][0]), refined[0][2])
     if flips:
         best = refined[0][0]
-        c = design_points.mean(axis=0)
-        _, _, axes = np.linalg.svd(design_points - c, full_matrices=False)
         for i in range(3):
             a = axes[i]
             F = np.eye(4)
             F[:3, :3] = 2 * np.outer(a, a) - np.eye(3)  # 180 degrees about axis a
             F[:3, 3] = c - F[:3, :3] @ c
             refined.append((*refine(F @ best), f"flip about design axis {i}"))
-        refined.sort(key=lambda r: -r[1])
+    for i in range(1, len(refined)):
+        if refined[i][1] > 0.5 * refined[0][1]:
+            refined[i] = (*refine_medium(refined[i][0]), refined[i][2])
+    refined.sort(key=lambda r: -r[1])
     T = refined[0][0]
     # the final fine ICP with tighter thresholds
     t0 = time.perf_counter()
