@@ -270,3 +270,21 @@ def test_librecad_reads_the_dxf(demo_holes: tuple[Path, ExportResult], tmp_path:
     n = len(ezdxf.readfile(f).modelspace())
     # every entity became at least one drawn path (circles may be several)
     assert ops >= n
+
+
+def test_total_cut_length_matches_the_dxf(demo_holes: tuple[Path, ExportResult]) -> None:
+    out, res = demo_holes
+    total = 0.0
+    for f in _sheets(out):
+        msp = ezdxf.readfile(f).modelspace()
+        for e in msp.query("LWPOLYLINE[layer=='CUT']"):
+            pts = e.get_points("xyb")
+            for i, (x, y, b) in enumerate(pts):
+                x1, y1, _ = pts[(i + 1) % len(pts)]
+                c = math.hypot(x1 - x, y1 - y)
+                if b:
+                    sweep = 4 * math.atan(b)
+                    c = c * abs(sweep) / (2 * abs(math.sin(sweep / 2)))
+                total += c
+        total += sum(2 * math.pi * c.dxf.radius for c in msp.query("CIRCLE"))
+    assert total == pytest.approx(res.assembly["total_cut_length"], rel=1e-7)

@@ -237,35 +237,41 @@ def test_diagonal_pixels_are_rejected() -> None:
         labels.text_outlines("S1", 2.0)
 
 
-def test_labels_lie_inside_their_strip(demo: solver.CMesh) -> None:
+@pytest.mark.parametrize("style", ["hole", "slot", "score"])
+@pytest.mark.parametrize("kind", ["quad", "hex"])
+def test_engraving_inside_the_strip_clear_of_cuts(
+    demo: solver.CMesh, style: str, kind: str
+) -> None:
     pytest.importorskip("shapely")
-    from shapely.geometry import Polygon
+    from shapely.geometry import Point, Polygon
 
-    lay = _layout(demo, hinge="hole")
-    for fs in lay.strips[:4]:
+    mesh = demo if kind == "quad" else solver.brickwall(demo)
+    lay = _layout(mesh, hinge=style, kerf=0.1)
+    for fs in lay.strips[:6]:
         p = _whole(lay, fs)
         band = Polygon(S.polygon(p.outer, 0.001))
-        holes = [
-            Polygon(
-                S.polygon(
-                    S.Contour(
-                        np.array(
-                            [
-                                [x + r * math.cos(t), y + r * math.sin(t)]
-                                for t in np.linspace(0, 6.2, 40)
-                            ]
-                        ),
-                        np.zeros(40),
-                    ),
-                    0.01,
-                )
-            )
-            for x, y, r in p.holes
-        ]
+        assert band.is_valid
+        holes = [Point(x, y).buffer(r, 32) for x, y, r in p.holes]
         for e in p.engrave:
             q = Polygon(S.polygon(e))
+            assert q.is_valid
             assert band.contains(q)
+            assert band.exterior.distance(q) > 0.1
             assert not any(q.intersects(h) for h in holes)
+        if kind == "hex":
+            assert p.glue_marks == int(np.sum(fs.glued))
+
+
+def test_hex_zigzag_development_lies_on_the_circle(demo: solver.CMesh) -> None:
+    hexm = solver.brickwall(demo)
+    R = solver.check(hexm).radius
+    for st in hexm.zigzag_strips(0)[:5]:
+        P, N, _ = S._developed(hexm.vertices, np.asarray(hexm.normals), st.vertices)
+        a, b, c = P[0], P[len(P) // 2], P[-1]
+        d = 2 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
+        ux = ((a @ a) * (b[1] - c[1]) + (b @ b) * (c[1] - a[1]) + (c @ c) * (a[1] - b[1])) / d
+        uy = ((a @ a) * (c[0] - b[0]) + (b @ b) * (a[0] - c[0]) + (c @ c) * (b[0] - a[0])) / d
+        assert np.allclose(np.linalg.norm(P - [ux, uy], axis=1), R, rtol=1e-6)
 
 
 def test_hex_in_the_wider_sense_gets_polyline_bands() -> None:
