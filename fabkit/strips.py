@@ -134,11 +134,12 @@ class Frame:
         the edge being at ``|y| = yb``; returns the point and its arc angle (arcs only)."""
         raise NotImplementedError
 
-    def node(self, i: int, side: int, yb: float) -> tuple[FloatArray, float | None]:
-        """The edge vertex at node ``i`` on edge ``side``."""
+    def node(self, i: int, s: float, side: int, yb: float) -> tuple[FloatArray, float | None]:
+        """The edge vertex at node ``i`` (station ``s``) on edge ``side``."""
         raise NotImplementedError
 
     def bulge(self, t0: float | None, t1: float | None) -> float:
+        """Bulge of the edge segment between two edge points with arc angles t0, t1."""
         return 0.0
 
     def band(self, s0: float, s1: float, y0: float, y1: float) -> Contour:
@@ -217,7 +218,7 @@ class PolylineFrame(Frame):
             raise FabricationError("a strip edge is parallel to its hinge line (degenerate quad)")
         return x, None
 
-    def node(self, i: int, side: int, yb: float) -> tuple[FloatArray, float | None]:
+    def node(self, i: int, s: float, side: int, yb: float) -> tuple[FloatArray, float | None]:
         n = len(self.s)
         if 0 < i < n - 1:
             q0, d0 = self._edge_line(i - 1, side, yb)
@@ -281,10 +282,7 @@ class ArcFrame(Frame):
         th = s / self.R + math.asin(a / rho)
         return self.polar(th, rho), th
 
-    def node(self, i: int, side: int, yb: float) -> tuple[FloatArray, float | None]:
-        raise NotImplementedError  # stations are needed: see Strip contour code
-
-    def node_at(self, s: float, side: int, yb: float) -> tuple[FloatArray, float | None]:
+    def node(self, i: int, s: float, side: int, yb: float) -> tuple[FloatArray, float | None]:
         th = s / self.R
         return self.polar(th, self.rho(side * yb)), th
 
@@ -749,11 +747,6 @@ def make_part(
         for i in idx:
             notch[i] = slot_side(layout.mesh, fs.family, int(fs.nodes[i]), opt.glued)
 
-    def edge_node(i: int, side: int) -> tuple[FloatArray, float | None]:
-        if isinstance(frame, ArcFrame):
-            return frame.node_at(float(st[i]), side, yb)
-        return frame.node(i, side, yb)
-
     verts: list[tuple[FloatArray, float | None, int]] = []  # point, arc angle, edge id
 
     def run(side: int, order: list[int]) -> None:
@@ -769,7 +762,7 @@ def make_part(
                 p, t = frame.edge(s_i, a1, side, yb)
                 verts.append((p, t, side))
             else:
-                p, t = edge_node(i, side)
+                p, t = frame.node(i, s_i, side, yb)
                 verts.append((p, t, side))
 
     # bottom edge forwards, end cap, top edge backwards, start cap
@@ -787,7 +780,7 @@ def make_part(
     bul = np.zeros(len(verts))
     for j in range(len(verts)):
         a, b = verts[j], verts[(j + 1) % len(verts)]
-        if a[2] != 0 and a[2] == b[2] and not _notch_jump(verts, j):
+        if a[2] != 0 and a[2] == b[2]:  # consecutive points on one edge (not in a notch)
             bul[j] = frame.bulge(a[1], b[1])
     # no zero-length segments (some laser programs stumble on them)
     keep = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1) > 1e-9
@@ -878,12 +871,6 @@ def make_part(
         center=frame.C.copy() if isinstance(frame, ArcFrame) else None,
         sweep=(end - start) / fs.radius if fs.radius else 0.0,
     )
-
-
-def _notch_jump(verts: list[tuple[FloatArray, float | None, int]], j: int) -> bool:
-    """True if verts j -> j+1 are the two edge points of one notch (never an arc)."""
-    n = len(verts)
-    return verts[(j + 1) % n][2] == 0 or verts[j][2] == 0
 
 
 def _fit(txt: str, h: float, room: float, s0: float, end: float) -> float | None:
