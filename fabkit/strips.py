@@ -73,10 +73,23 @@ class Contour:
 
 @dataclass(frozen=True)
 class Options:
-    """Fabrication options (lengths in the mesh unit, mm).
+    """Fabrication options; all lengths in mm.
 
-    ``width`` and ``margin`` default to half the mean edge length; ``hole_offsets``
-    are positions along the hinge line as fractions of δ (default ±0.5).
+    Attributes
+    ----------
+    width : strip width 2δ; default half the mean edge length l.
+    margin : band length beyond the first and last node; default l / 2.
+    kerf : laser kerf k: outer contours grow by k/2, holes and slots shrink by k/2.
+    hinge : "score" (default, paper models), "hole" or "slot".
+    hole_diameter : pin hole diameter; ``hole_offsets`` their positions on the hinge
+        line as fractions of δ (default ±0.5).
+    thickness : material thickness; ``slot_width`` (default thickness + 0.1) must not
+        be smaller.
+    min_edge_distance : least material between a hole and the strip edge or end.
+    label_height : engraved text height (default width / 4); ``labels`` turns them off.
+    overlap : overlap of a split joint (default l / 2).
+    glued : hex meshes: the glued edge direction (§4.2.3).
+    score_inset : score lines stop this far from the strip edges.
     """
 
     width: float | None = None
@@ -97,6 +110,7 @@ class Options:
 
 # ------------------------------------------------------------------ frames
 def rigid(pts: FloatArray, rot: float, shift: tuple[float, float]) -> FloatArray:
+    """``pts`` ``(k, 2)`` rotated by ``rot`` radians about the origin, then shifted."""
     c, s = math.cos(rot), math.sin(rot)
     out = np.empty_like(pts)
     out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + shift[0]
