@@ -211,6 +211,7 @@ def recover_nodes(
     min_sin2 = float(np.sin(np.radians(min_angle_deg) / 2) ** 2)
     t_lo = -1.25 * delta if surface == "walls" else (1 - 2 * TOP_BAND - 0.25) * delta
     t_hi = 1.25 * delta
+    t_mid = 0.0 if surface == "walls" else (1 - TOP_BAND) * delta
     pos = V0.copy()
     dirs = normalize(np.asarray(normals, dtype=np.float64)).copy()
     fit: NodeFit | None = None
@@ -285,14 +286,16 @@ def recover_nodes(
             d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
             mu = 1e-3
             b = (Nk * (w * np.array([f[2] for f in fits]))[:, None]).sum(axis=0)
-            x0 = np.linalg.solve(A + mu * np.outer(d, d), b + mu * d * (d @ c0))
+            # anchor the line point at the middle of the seen band (top: near the top edge)
+            c_ref = c0 + t_mid * d0
+            x0 = np.linalg.solve(A + mu * np.outer(d, d), b + mu * d * (d @ c_ref))
             # height from the walls' extent
             hs, tops, bots = [], [], []
             for k, _nk, _ck, Xk, _sig in fits:
                 Rk = Xk - x0
                 tk = Rk @ d
                 uk = np.linalg.norm(Rk - tk[:, None] * d, axis=1)
-                wv = guess_pos[other[k]] - x0
+                wv = guess_pos[other[k]] - c0  # the central line sets the band slope
                 wt = wv @ d
                 wu = np.linalg.norm(wv - wt * d)
                 h = np.sort(tk - (wt / wu) * uk)

@@ -129,3 +129,37 @@ def test_a_different_object_fails_clearly(tmp_path):
         analyze(f, solver.demo_mesh(rows=12, cols=10), seed=0)
     assert "\n" not in str(e.value)
     assert e.value.registration["fitness"] < 0.5
+
+
+def test_top_boundary_as_in_the_paper():
+    """--surface top: only the offset top band is scanned; the as-built mesh is that offset."""
+    m = solver.demo_mesh(rows=14, cols=10)
+    sim = simulate(m, seed=7, surface="top", points=120_000)
+    rep = analyze(sim.points, m, surface="top", seed=0)
+    r, t = rep.to_dict(), sim.truth["metrics_top"]
+    assert r["design"]["surface"] == "top"
+    assert _within(r["edge_length"]["std_rel"], t["edge_length"]["std_rel"])
+    assert _within(r["sphericity"]["std_rel"], t["sphericity"]["std_rel"])
+    delta = strip_width(m) / 2
+    top_truth = sim.as_built.vertices + delta * sim.as_built.normals
+    M = np.array(r["registration"]["transform"]) @ sim.transform
+    here = top_truth @ M[:3, :3].T + M[:3, 3]
+    found = np.array([row["found"] for row in rep.node_table], dtype=bool)
+    assert node_rms(found, _positions(rep), here) <= 0.01 * 20.0
+
+
+@pytest.mark.slow
+def test_benchmark_size_scan(tmp_path):
+    """1M points on a 300-node model (the benchmark case), asserted against the truth."""
+    m = solver.demo_mesh(rows=25, cols=12)
+    sim = simulate(m, seed=1, points=1_000_000, units="m")
+    f = tmp_path / "big.ply"
+    write_ply_points(f, sim.points)
+    rep = analyze(f, m, seed=0)
+    r, t = rep.to_dict(), sim.truth["metrics"]
+    assert _within(r["edge_length"]["std_rel"], t["edge_length"]["std_rel"])
+    assert _within(r["sphericity"]["std_rel"], t["sphericity"]["std_rel"])
+    M = np.array(r["registration"]["transform"]) @ sim.transform
+    here = sim.as_built.vertices @ M[:3, :3].T + M[:3, 3]
+    found = np.array([row["found"] for row in rep.node_table], dtype=bool)
+    assert node_rms(found, _positions(rep), here) <= 0.01 * 20.0
