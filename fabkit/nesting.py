@@ -6,9 +6,10 @@
   it is refused with an error that names the strip.
 * Straight bands are packed as rectangles on shelves (first fit, decreasing
   height). Arc bands of one radius are stacked: turned so that their chord is
-  horizontal and translated along the symmetry axis by the pitch
-  ``(2 δ' + spacing) / cos(φ/2)``, φ the largest sweep in the stack, which keeps
-  the annuli ``spacing`` apart; each stack is then packed like a rectangle.
+  horizontal and translated along the symmetry axis by a pitch that provably
+  keeps neighbouring annuli at least ``spacing`` apart (:func:`stack_pitch`, about
+  ``(2 δ' + spacing) / cos(φ/2)`` for a sweep φ); each stack is then packed
+  like a rectangle.
 
 A placement maps part coordinates to sheet coordinates: rotate by
 ``rotation`` (radians, about the part origin), then translate by ``(x, y)``.
@@ -180,21 +181,49 @@ def _rotate(p: np.ndarray, rot: float) -> np.ndarray:
 _Box = tuple[Part, float, float, float, float, float]
 
 
+def stack_pitch(R: float, d: float, spacing: float, half_sweep: float, kerf: float) -> float:
+    """A shift along the symmetry axis that keeps two congruent arc bands ``spacing`` apart.
+
+    Bands between radii ``R - d`` and ``R + d`` (d = δ + k/2), half sweep ψ of the
+    centre line; band B is band A shifted by p towards its bulge (centre C' = C + p e).
+    B lies outside the disc of radius ``R - d`` about C', so it is enough that A lies
+    in the disc of radius ``R - d - spacing`` about C'. The farthest points of A from
+    C' are its outer corners (radius ρ, angle φ from the axis), so p must satisfy
+    ``ρ^2 - 2 ρ p cos φ + p^2 <= (R - d - spacing)^2``: p is the smaller root. The
+    bound is safe and within about 0.1 mm of the tightest shift for the demo (the
+    corners of A pass beside, not under, B's end caps). Returns inf if no shift works
+    (a band curved round too far).
+    """
+    ri, ro = R - d, R + d
+    lim = ri - spacing
+    p = 0.0
+    for rho in (ro, ri):
+        phi = half_sweep + math.asin(min(1.0, kerf / 2 / rho))
+        if phi >= math.pi / 2:
+            return math.inf
+        b = rho * math.cos(phi)
+        disc = b * b - rho * rho + lim * lim
+        if disc < 0:
+            return math.inf
+        p = max(p, b - math.sqrt(disc))
+    return p * (1 + 1e-9) + 1e-9
+
+
 def _stack(
     stack: list[_Box], layout: Layout, spacing: float
 ) -> tuple[float, float, list[tuple[Part, float, float, float]]]:
-    """Stack arc parts of one radius along their common symmetry axis (see module doc)."""
+    """Stack arc parts of one radius along their common symmetry axis (:func:`stack_pitch`
+    for each neighbouring pair, with the larger of their sweeps)."""
     d = layout.width / 2 + layout.options.kerf / 2
-    half = max(b[0].sweep for b in stack) / 2 + 0.01
-    if half >= 1.2:
-        pitch = math.inf
-    else:
-        pitch = (2 * d + spacing) / math.cos(half) * 1.0005 + 1e-6
     members = []
     lo, hi, xl, xr = math.inf, -math.inf, math.inf, -math.inf
+    y = 0.0
     for m, (p, rot, x0, y0, x1, y1) in enumerate(stack):
+        if m:
+            half = max(p.sweep, stack[m - 1][0].sweep) / 2
+            y += stack_pitch(float(p.radius), d, spacing, half, layout.options.kerf)  # type: ignore[arg-type]
         c = _rotate(p.center, rot)  # type: ignore[arg-type]
-        dx, dy = -float(c[0]), m * pitch - float(c[1])
+        dx, dy = -float(c[0]), y - float(c[1])
         members.append((p, rot, dx, dy))
         lo, hi = min(lo, y0 + dy), max(hi, y1 + dy)
         xl, xr = min(xl, x0 + dx), max(xr, x1 + dx)

@@ -124,7 +124,8 @@ def test_parts_do_not_overlap_and_stay_on_the_sheet(demo_holes: tuple[Path, Expo
         for i, p in enumerate(parts):
             assert p.is_valid and sheet.contains(p)
             for q in parts[i + 1 :]:
-                assert p.distance(q) >= res.nesting.spacing - 1e-6
+                # flattening(0.01): a concave arc may stick out by up to 0.01 mm
+                assert p.distance(q) >= res.nesting.spacing - 0.02
 
 
 def test_arc_contours_have_the_collapse_radii(demo_holes: tuple[Path, ExportResult]) -> None:

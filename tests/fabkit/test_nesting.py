@@ -20,10 +20,15 @@ def _layout(mesh: solver.CMesh, **kw: object) -> S.Layout:
     return lay
 
 
+#: chord error of the sampled arcs: a sampled concave edge may stick out by this much,
+#: so two sampled parts can look up to twice this closer than the true arcs are
+TOL = 0.001
+
+
 def _check_sheets(ne: N.Nesting) -> None:
     for sh in ne.sheets:
         polys = [
-            Polygon(S.polygon(p.outer.transformed(pl.rotation, (pl.x, pl.y)), 0.005))
+            Polygon(S.polygon(p.outer.transformed(pl.rotation, (pl.x, pl.y)), TOL))
             for p, pl in sh.parts
         ]
         sheet = box(0, 0, sh.width, sh.height)
@@ -34,7 +39,7 @@ def _check_sheets(ne: N.Nesting) -> None:
             assert q.exterior.distance(sheet.exterior) >= ne.spacing - 1e-6
             for j in tree.query(q.buffer(ne.spacing)):
                 if j > i:
-                    assert q.distance(polys[j]) >= ne.spacing - 1e-6, (i, j)
+                    assert q.distance(polys[j]) >= ne.spacing - 2 * TOL, (i, j)
 
 
 @pytest.mark.parametrize(
@@ -134,3 +139,21 @@ def test_random_meshes_nest_without_overlap(rows, cols, angle, offset, width, ke
     _check_sheets(ne)
     for p in ne.parts:
         assert S.area(p.outer) > 0
+
+
+@pytest.mark.parametrize("kerf", [0.0, 0.3])
+def test_stack_pitch_keeps_the_spacing(kerf: float) -> None:
+    """Two congruent arc bands shifted by stack_pitch are at least `spacing` apart, and
+    hardly more (the bound ignores that the corners of A pass beside B's end caps)."""
+    lay = _layout(solver.demo_mesh(), kerf=kerf)
+    fs = lay.strips[0]
+    p = S.make_part(lay, fs, 0, len(fs.nodes) - 1, 0.0, fs.length, 1, 1)
+    d = lay.width / 2 + kerf / 2
+    pitch = N.stack_pitch(lay.radius, d, 5.0, p.sweep / 2, kerf)
+    # shift towards the bulge: away from the centre, through the apex of the centre line
+    apex = p.chord.mean(axis=0)
+    e = apex - p.center
+    e /= np.linalg.norm(e)
+    a = Polygon(S.polygon(p.outer, 1e-5))
+    b = Polygon(S.polygon(p.outer.transformed(0.0, tuple(pitch * e)), 1e-5))
+    assert 5.0 - 2e-5 <= a.distance(b) <= 5.1
