@@ -15,13 +15,24 @@ log = logging.getLogger(__name__)
 
 def add_layout_options(p: argparse.ArgumentParser) -> None:
     """Options shared by ``export strips`` and ``export hinges`` (they decide the stations)."""
-    p.add_argument("--width", type=float, help="strip width 2*delta in mm (default 0.5 l)")
     p.add_argument(
-        "--margin", type=float, help="end margin beyond the end nodes, mm (default 0.5 l)"
+        "--width", type=float, metavar="W", help="strip width 2*delta in mm (default 0.5 l)"
     )
-    p.add_argument("--kerf", type=float, default=0.0, help="laser kerf k, mm (default 0)")
-    p.add_argument("--sheet", default="600x400", help="sheet size WxH in mm (default 600x400)")
-    p.add_argument("--spacing", type=float, default=5.0, help="gap between parts, mm (default 5)")
+    p.add_argument(
+        "--margin",
+        type=float,
+        metavar="M",
+        help="end margin beyond the end nodes, mm (default 0.5 l)",
+    )
+    p.add_argument(
+        "--kerf", type=float, metavar="K", default=0.0, help="laser kerf k, mm (default 0)"
+    )
+    p.add_argument(
+        "--sheet", metavar="WxH", default="600x400", help="sheet size WxH in mm (default 600x400)"
+    )
+    p.add_argument(
+        "--spacing", type=float, metavar="S", default=5.0, help="gap between parts, mm (default 5)"
+    )
     p.add_argument(
         "--hinge",
         choices=HINGE_STYLES,
@@ -29,8 +40,12 @@ def add_layout_options(p: argparse.ArgumentParser) -> None:
         help="hinge feature: pin holes, interlocking slots or score lines (default score, "
         "for paper models)",
     )
-    p.add_argument("--hole-diameter", type=float, default=2.0, help="pin hole diameter, mm")
-    p.add_argument("--thickness", type=float, default=0.3, help="material thickness, mm")
+    p.add_argument(
+        "--hole-diameter", type=float, metavar="D", default=2.0, help="pin hole diameter, mm"
+    )
+    p.add_argument(
+        "--thickness", type=float, metavar="T", default=0.3, help="material thickness, mm"
+    )
     p.add_argument("--slot-width", type=float, help="slot width, mm (default thickness + 0.1 mm)")
     p.add_argument(
         "--min-edge-distance",
@@ -38,16 +53,22 @@ def add_layout_options(p: argparse.ArgumentParser) -> None:
         default=1.0,
         help="smallest material between a hole and the strip edge, mm (default 1)",
     )
-    p.add_argument("--overlap", type=float, help="overlap of a split joint, mm (default 0.5 l)")
+    p.add_argument(
+        "--overlap", type=float, metavar="L", help="overlap of a split joint, mm (default 0.5 l)"
+    )
     p.add_argument(
         "--no-split",
         action="store_true",
         help="refuse strips longer than a sheet instead of splitting them at a hinge",
     )
-    p.add_argument("--glued", type=int, default=0, help="hex meshes: glued edge direction 0-2")
+    p.add_argument(
+        "--glued", type=int, metavar="d", default=0, help="hex meshes: glued edge direction 0-2"
+    )
     p.add_argument("--per-strip", action="store_true", help="one DXF per strip instead of sheets")
     p.add_argument("--force", action="store_true", help="cut a mesh that is not a C-mesh")
-    p.add_argument("--tol", type=float, default=1e-6, help="C-mesh tolerance relative to l")
+    p.add_argument(
+        "--tol", type=float, metavar="TOL", default=1e-6, help="C-mesh tolerance relative to l"
+    )
 
 
 def options_from(args: argparse.Namespace) -> Options:
