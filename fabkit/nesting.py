@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .strips import FabricationError, FlatStrip, Layout, Part, bbox, make_part
+from .strips import FabricationError, FlatStrip, Layout, Part, bbox, make_part, slot_width
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +139,13 @@ def cut_pieces(
             raise FabricationError(
                 f"overlap {ov:g} mm must be between 0 and the edge length "
                 f"{layout.edge_length:.4g} mm"
+            )
+        feat = {"hole": opt.hole_diameter / 2, "slot": slot_width(opt) / 2}.get(opt.hinge, 0.0)
+        if ov / 2 < feat + opt.min_edge_distance:
+            raise FabricationError(
+                f"strip {fs.id} must be split, but the overlap {ov:g} mm leaves less than "
+                f"{opt.min_edge_distance:g} mm between the joint's {opt.hinge} and the piece "
+                "ends; use a larger --overlap"
             )
         cuts: list[tuple[int, int, float, float]] = []
         first, a = 0, start

@@ -215,7 +215,7 @@ def test_byte_identical_reruns(tmp_path: Path) -> None:
     names = sorted(p.name for p in a.iterdir())
     assert names == sorted(p.name for p in b.iterdir())
     for n in names:
-        if n.endswith((".dxf", ".json", ".md", ".svg")):
+        if n.endswith((".dxf", ".json", ".md", ".svg", ".png")):
             assert (a / n).read_bytes() == (b / n).read_bytes(), n
     # and again into the same directory: unchanged
     before = {n: (a / n).read_bytes() for n in names if n.endswith(".dxf")}

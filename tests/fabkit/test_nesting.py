@@ -100,6 +100,12 @@ def test_long_strip_split_at_a_hinge_with_overlap() -> None:
             assert len(p.holes) == 2 * len(p.nodes)
 
 
+def test_overlap_too_small_for_the_joint_holes() -> None:
+    lay = _layout(solver.knet(70, 4, length=20.0), hinge="hole", overlap=3.0)
+    with pytest.raises(S.FabricationError, match="larger --overlap"):
+        N.nest(lay, (600.0, 400.0), 5.0)
+
+
 def test_refuse_long_strip_names_it() -> None:
     mesh = solver.knet(70, 4, length=20.0)
     lay = _layout(mesh)
