@@ -689,6 +689,13 @@ def check_options(layout: Layout) -> None:
             ys = sorted(f * delta for f in opt.hole_offsets)
             if min(b - a for a, b in zip(ys, ys[1:], strict=False)) - d < opt.min_edge_distance:
                 raise FabricationError("pin holes on one hinge line are too close to each other")
+    if opt.labels:
+        h = label_height(layout)
+        if not (h > 0 and math.isfinite(h)) or h > 0.34 * layout.width:
+            raise FabricationError(
+                f"label height {h:g} mm does not fit the strip: it must be positive and at most "
+                f"0.34 x width = {0.34 * layout.width:.3g} mm (two rows beside the centre line)"
+            )
     if opt.hinge == "slot":
         w = slot_width(opt)
         if opt.thickness <= 0:

@@ -208,6 +208,8 @@ def test_material_checks_name_the_problem(knet: solver.CMesh) -> None:
         _layout(knet, hinge="slot", thickness=1.0, slot_width=0.8)
     with pytest.raises(S.FabricationError, match="width"):
         _layout(knet, width=-1.0)
+    with pytest.raises(S.FabricationError, match="label height"):
+        _layout(knet, width=10.0, label_height=4.0)
 
 
 def test_glyphs_are_simple_disjoint_loops() -> None:
