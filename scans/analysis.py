@@ -193,6 +193,22 @@ def signed_distances(
     return out
 
 
+def lattice_vectors(mesh: CMesh) -> list[FloatArray] | None:
+    """Mean edge vector of each edge family (sign-aligned): the shifts of the strip pattern."""
+    try:
+        fam = mesh.edge_family
+    except solver.MeshError:
+        return None
+    E = mesh.edges
+    X = mesh.vertices[E[:, 1]] - mesh.vertices[E[:, 0]]
+    out = []
+    for f in np.unique(fam):
+        Xf = X[fam == f]
+        Xf = Xf * np.where(Xf @ Xf[0] < 0, -1.0, 1.0)[:, None]
+        out.append(Xf.mean(axis=0))
+    return out
+
+
 def analyze(
     scan: Any,
     design: Any,
@@ -271,7 +287,9 @@ def analyze(
         seeds=seeds,
         estimate_scale=estimate_scale,
         give_up=min(0.2, 0.5 * min_fitness),
+        lattice_vectors=lattice_vectors(mesh),
     )
+    del D, Dn
     if reg.fitness < min_fitness:
         raise RegistrationError(
             f"{scan_name} does not match {design_name}: registration fitness "

@@ -86,6 +86,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--json", action="store_true", help="print report.json on stdout")
     a.add_argument("--min-fitness", type=float, default=0.5, help="registration failure threshold")
     a.add_argument("--estimate-scale", action="store_true", help="estimate a residual scale")
+    a.add_argument(
+        "--max-points",
+        type=int,
+        default=2_000_000,
+        help="keep at most about this many scan points in memory (default 2000000)",
+    )
     _add_quiet(a)
     a.set_defaults(func=run_analyze)
 
@@ -133,6 +139,7 @@ def run_analyze(args: argparse.Namespace) -> int:
             seed=args.seed,
             min_fitness=args.min_fitness,
             estimate_scale=args.estimate_scale,
+            max_points=args.max_points,
         )
     except RegistrationError as exc:
         if args.json:

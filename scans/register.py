@@ -192,6 +192,7 @@ def register(
     ransac_iterations: int = 30_000,
     give_up: float = 0.2,
     lattice_rounds: int = 4,
+    lattice_vectors: list[FloatArray] | None = None,
 ) -> Registration:
     """Register ``scan`` (mm) to the design model sampled as ``design_points``.
 
@@ -208,8 +209,11 @@ def register(
     flips : also try the winner composed with 180-degree turns about the
         design's principal axes (symmetric flips).
     give_up : when no candidate reaches this fitness, stop early (no fine ICP).
-    lattice_rounds : rounds of shifted restarts (by half and whole edges along the
-        design's principal axes) around the winner, while they raise the fitness.
+    lattice_rounds : rounds of shifted restarts around the winner (and around
+        well-fitting flips), while they raise the fitness.
+    lattice_vectors : the design's mean edge vector of each edge family; the
+        restarts shift by these, their sums and differences. Without them, by
+        half and whole edges along the design's principal axes.
     """
     import open3d
 
@@ -297,26 +301,39 @@ def register(
                 for _, f, n in refined]  # fmt: skip
         return Registration(T, 1.0, fit, rmse, 0.0, 0.0, tau, v, info)
     # lattice search: the strip pattern repeats every edge, so ICP can lock onto a pose
-    # shifted by whole cells; try shifted starts around the winner while that helps
+    # shifted by whole cells; try shifted starts around a pose while that helps
     c = design_points.mean(axis=0)
     _, _, axes = np.linalg.svd(design_points - c, full_matrices=False)
-    t0 = time.perf_counter()
-    for _round in range(lattice_rounds):
-        best_T, best_f, best_name = refined[0]
-        if best_f > 0.97:
-            break
-        trials = []
-        for ax in (axes[0], axes[1]):
-            for step in (-1.0, -0.5, 0.5, 1.0):
+
+    steps = [k * length * ax for ax in (axes[0], axes[1]) for k in (-1.0, -0.5, 0.5, 1.0)]
+    if lattice_vectors is not None:
+        L = [np.asarray(x, dtype=np.float64) for x in lattice_vectors]
+        combos = L + [a + b for i, a in enumerate(L) for b in L[i + 1 :]]
+        combos += [a - b for i, a in enumerate(L) for b in L[i + 1 :]]
+        steps += [sgn * x for x in combos for sgn in (1.0, -1.0)]
+
+    def lattice(T: FloatArray, f: float) -> tuple[FloatArray, float]:
+        for _round in range(lattice_rounds):
+            if f > 0.97:
+                break
+            trials = []
+            for sh in steps:
                 S = np.eye(4)
-                S[:3, 3] = step * length * ax
-                trials.append(refine_local(S @ best_T))
-        Tn, fn = max(trials, key=lambda r: r[1])
-        if fn <= best_f + 0.01:
-            break
-        refined.insert(0, (Tn, fn, f"{best_name}, lattice shift"))
+                S[:3, 3] = sh
+                trials.append(refine_local(S @ T))
+            Tn, fn = max(trials, key=lambda r: r[1])
+            if fn <= f + 0.01:
+                break
+            T, f = Tn, fn
+        return T, f
+
+    t0 = time.perf_counter()
+    T_best, f_best = lattice(refined[0][0], refined[0][1])
+    if f_best > refined[0][1]:
+        refined.insert(0, (T_best, f_best, f"{refined[0][2]}, lattice shift"))
     log.debug("lattice search %.1f s", time.perf_counter() - t0)
-    # the winner at the medium level; clearly competing candidates are judged the same way
+    # the winner at the medium level; clearly different poses that fit fairly well (a
+    # symmetric flip) get the same lattice search and are judged the same way
     refined[0] = (*refine_medium(refined[0][0]), refined[0][2])
     if flips:
         best = refined[0][0]
@@ -325,10 +342,13 @@ def register(
             F = np.eye(4)
             F[:3, :3] = 2 * np.outer(a, a) - np.eye(3)  # 180 degrees about axis a
             F[:3, 3] = c - F[:3, :3] @ c
-            refined.append((*refine(F @ best), f"flip about design axis {i}"))
+            refined.append((*refine_local(F @ best), f"flip about design axis {i}"))
     for i in range(1, len(refined)):
-        if refined[i][1] > 0.5 * refined[0][1]:
-            refined[i] = (*refine_medium(refined[i][0]), refined[i][2])
+        Ti, fi, ni = refined[i]
+        if fi > 0.3 * refined[0][1]:
+            if rotation_angle_deg(Ti[:3, :3] @ refined[0][0][:3, :3].T) > 10.0:
+                Ti, fi = lattice(Ti, fi)
+            refined[i] = (*refine_medium(Ti), ni)
     refined.sort(key=lambda r: -r[1])
     T = refined[0][0]
     # the final fine ICP with tighter thresholds

@@ -163,3 +163,17 @@ def test_benchmark_size_scan(tmp_path):
     here = sim.as_built.vertices @ M[:3, :3].T + M[:3, 3]
     found = np.array([row["found"] for row in rep.node_table], dtype=bool)
     assert node_rms(found, _positions(rep), here) <= 0.01 * 20.0
+
+
+def test_a_symmetric_design_is_reported_ambiguous():
+    """A K-net from two great circles at 90 degrees is symmetric under a half turn."""
+    k = solver.knet(11, 11, length=1.0, step=0.1, angle=90.0)
+    m = solver.offset(k, -4.0)
+    m = m.with_vertices(m.vertices * 20.0 / solver.check(m).summary["edge_length"]["mean"])
+    sim = simulate(m, seed=2, points=80_000)
+    r = analyze(sim.points, m, seed=0).to_dict()
+    assert r["status"] == "ambiguous"
+    assert r["registration"]["ambiguity"] >= 0.9 * r["registration"]["fitness"]
+    assert any("symmetric" in w for w in r["warnings"])
+    # the metrics do not depend on which of the equivalent poses was kept
+    assert _within(r["edge_length"]["std_rel"], sim.truth["metrics"]["edge_length"]["std_rel"])
