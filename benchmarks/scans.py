@@ -149,6 +149,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{int(r['found']):7d} {r.get('edge_std_rel', float('nan')):11.4f} "
             f"{r.get('sphericity_std_rel', float('nan')):10.4f}"
         )
+    # what any rigid registration reports at best: the design nodes, in the as-built's
+    # best-fit frame (the node error is then the as-built deviation itself)
+    from scans.analysis import _procrustes
+
+    Vb, Vd = sim.as_built.vertices, mesh.vertices
+    Tb = _procrustes(Vb, Vd, np.ones(len(Vd)))
+    ideal = float(np.sqrt(np.mean(np.sum((Vb @ Tb[:3, :3].T + Tb[:3, 3] - Vd) ** 2, axis=1))))
+    print(f"{'rigid, ideal pose (lower bound of any rigid registration)':>10}: node RMS / l "
+          f"{ideal / 20.0:.4f}")  # fmt: skip
+    rows["rigid_ideal"] = {"node_rms_rel": ideal / 20.0}
     if a.json:
         Path(a.json).write_text(json.dumps({"truth": t, "runs": rows}, indent=2) + "\n")
     ok = rows["fabkit"]["seconds"] <= 60 and rows["fabkit"]["peak_rss_gb"] <= 3

@@ -177,3 +177,15 @@ def test_a_symmetric_design_is_reported_ambiguous():
     assert any("symmetric" in w for w in r["warnings"])
     # the metrics do not depend on which of the equivalent poses was kept
     assert _within(r["edge_length"]["std_rel"], sim.truth["metrics"]["edge_length"]["std_rel"])
+
+
+def test_as_built_mesh_drops_bow_ties():
+    """Missing nodes on a diagonal leave a vertex with two fans; the mesh stays measurable."""
+    from scans.asbuilt import found_submesh
+
+    m = solver.knet(5, 5, length=20.0)
+    found = np.ones(25, dtype=bool)
+    found[[1 * 5 + 3, 3 * 5 + 1]] = False  # around vertex (2, 2)
+    sub = found_submesh(m, m.vertices, np.asarray(m.normals), found)
+    assert solver.check(sub).summary["edge_length"]["std_rel"] < 1e-9
+    assert 1 * 5 + 3 not in sub.metadata["vertex_map"]
