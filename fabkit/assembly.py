@@ -8,17 +8,21 @@
 * ``assembly.json`` and ``assembly.md``: counts, cut length, sheet usage,
   hinges by type, split joints and the strip schedule (bill of materials).
 
-Everything is computed and checked before the first file is written, and each
-file is written atomically, so a failure leaves no half-written output.
+Everything is computed and checked before the first file is written; the files
+go into a staging folder inside the output directory and are moved into place
+when all are complete, so a failure leaves the directory as it was.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import re
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -309,9 +313,11 @@ def export_strips(
     data = summary(layout, nesting, per_strip)
     title = Path(source).name if source is not None else "mesh"
     md = markdown(data, title)
-    # every check has passed: now write
+    # every check has passed: now write, into a staging folder inside DIR first, so
+    # that a failure half-way (disk full, Ctrl-C) leaves DIR as it was
     if out.exists() and not out.is_dir():
         raise FabricationError(f"{out}: exists and is not a directory")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, Any]] = []
     n = len(nesting.sheets)
@@ -329,30 +335,45 @@ def export_strips(
         for nm in names:
             if (out / nm).exists() and os.path.samefile(out / nm, source):
                 raise FabricationError(f"{out / nm}: refusing to overwrite the input file")
-    files: list[Path] = []
-    for base, sh in progress(jobs, total=len(jobs), desc="sheets"):
-        placed = dxf.place(sh.parts)
-        files.append(
-            dxf.write_dxf(out / f"{base}.dxf", placed, colors, (0.0, 0.0, sh.width, sh.height))
-        )
-        if previews:
-            label = f"{base}: {len(sh.parts)} parts, {sh.width:g} x {sh.height:g} mm"
-            files.append(
-                dxf.write_svg(out / f"{base}.svg", placed, sh.width, sh.height, colors, label)
-            )
-            if not per_strip:
-                files.append(
-                    dxf.write_png(out / f"{base}.png", placed, sh.width, sh.height, colors, label)
+    stage = Path(tempfile.mkdtemp(prefix=".fabkit-strips-", dir=out))
+    written: list[str] = []
+    try:
+        for base, sh in progress(jobs, total=len(jobs), desc="sheets"):
+            placed = dxf.place(sh.parts)
+            box = (0.0, 0.0, sh.width, sh.height)
+            written.append(dxf.write_dxf(stage / f"{base}.dxf", placed, colors, box).name)
+            if previews:
+                label = f"{base}: {len(sh.parts)} parts, {sh.width:g} x {sh.height:g} mm"
+                written.append(
+                    dxf.write_svg(
+                        stage / f"{base}.svg", placed, sh.width, sh.height, colors, label
+                    ).name
                 )
-    files.append(hinges.write_json(out / "hinges.json", table))
-    with atomic_write(out / "assembly.json") as fh:
-        json.dump(data, fh, indent=1)
-        fh.write("\n")
-    files.append(out / "assembly.json")
-    with atomic_write(out / "assembly.md") as fh:
-        fh.write(md)
-    files.append(out / "assembly.md")
-    keep = {f.name for f in files}
+                if not per_strip:
+                    written.append(
+                        dxf.write_png(
+                            stage / f"{base}.png", placed, sh.width, sh.height, colors, label
+                        ).name
+                    )
+        written.append(hinges.write_json(stage / "hinges.json", table).name)
+        with atomic_write(stage / "assembly.json") as fh:
+            json.dump(data, fh, indent=1)
+            fh.write("\n")
+        written.append("assembly.json")
+        with atomic_write(stage / "assembly.md") as fh:
+            fh.write(md)
+        written.append("assembly.md")
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    for nm in written:
+        os.replace(stage / nm, out / nm)
+    stage.rmdir()
+    files = [out / nm for nm in written]
+    keep = set(written)
     for old in sorted(out.iterdir()):
         if _OWNED.match(old.name) and old.name not in keep:
             old.unlink()

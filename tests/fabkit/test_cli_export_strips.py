@@ -184,3 +184,30 @@ def test_mesh_in_metres_is_cut_in_millimetres(tmp_path: Path) -> None:
     assert (
         main(["export", "strips", str(tmp_path / "b.cmesh.json"), "-o", str(tmp_path / "p")]) == 2
     )
+
+
+def test_failure_while_writing_leaves_the_directory_as_it_was(
+    meshes: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from fabkit import dxf
+
+    out = tmp_path / "keep"
+    assert main(["export", "strips", str(meshes["knet"]), "-o", str(out), "-q"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    calls = {"n": 0}
+    real = dxf.write_png
+
+    def failing(*a, **k):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError(28, "No space left on device")
+        return real(*a, **k)
+
+    monkeypatch.setattr(dxf, "write_png", failing)
+    rc = main(["export", "strips", str(meshes["demo"]), "-o", str(out), "-q"])
+    assert rc == 2
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    fresh = tmp_path / "fresh"
+    calls["n"] = 0
+    assert main(["export", "strips", str(meshes["demo"]), "-o", str(fresh), "-q"]) == 2
+    assert not fresh.exists()
