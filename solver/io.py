@@ -242,7 +242,7 @@ def from_dict(doc: Any, path: str | os.PathLike[str] = "<dict>") -> CMesh:
         if key not in doc:
             raise FormatError(p, f"missing key {key!r}")
     kind = doc["kind"]
-    if kind not in FACE_SIZE:
+    if not isinstance(kind, str) or kind not in FACE_SIZE:
         raise FormatError(p, f'key "kind" must be "quad" or "hex", got {kind!r}')
     units = doc.get("units", "mm")
     if not isinstance(units, str) or not units:

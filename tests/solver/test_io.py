@@ -294,3 +294,9 @@ def test_obj_reader_fuzz(tmp_path: Path, lines: list[str]) -> None:
         solver.read(p)
     except FormatError as exc:
         assert str(p) in str(exc)
+
+
+def test_kind_of_wrong_type_is_a_format_error() -> None:
+    # found by hypothesis: an unhashable "kind" raised TypeError
+    with pytest.raises(FormatError, match='"kind"'):
+        from_dict({"format": "cmesh", "version": 1, "kind": [], "vertices": [], "faces": []})
