@@ -327,6 +327,12 @@ def recover_nodes(
             c_spread = float(np.exp(-((spread / (0.01 * length)) ** 2)))
             conf[v] = full_frac * dens * max(c_ext, 0.2) * c_spread
         found = np.isfinite(P_out).all(axis=1)
+        if found.any():
+            # walls much rougher than elsewhere (a stray surface, a crossing strip, a
+            # wrong assignment) make a fit doubtful: scale the confidence down
+            med = float(np.median(resid[found]))
+            ratio = np.where(found, med / np.maximum(np.nan_to_num(resid, nan=med), 1e-12), 1.0)
+            conf = conf * np.clip(ratio, 0.0, 1.0) ** 2
         fit = NodeFit(P_out, D_out, found, conf, walls, npts, resid, extent, reason)
         pos = np.where(found[:, None], P_out, V0)
         dirs = np.where(found[:, None], D_out, normals)

@@ -72,13 +72,17 @@ def write_all(rep: ScanReport, out: Path, inputs: tuple[Path, ...] = ()) -> list
         for p in inputs:
             if f.exists() and p.exists() and f.samefile(p):
                 raise FormatError(f, "refusing to overwrite the input file")
+    # everything that can fail is rendered before the first file is written
+    page = render_html(rep)
+    text = dumps(rep.report)
     out.mkdir(parents=True, exist_ok=True)
     solver.write(rep.as_built, files["as_built"])
     _write_csv(files["nodes"], rep.node_table)
     _write_csv(files["edges"], rep.edge_table)
-    write_html(rep, files["html"])
+    with atomic_write(files["html"]) as fh:
+        fh.write(page)
     with atomic_write(files["json"]) as fh:
-        fh.write(dumps(rep.report))
+        fh.write(text)
     return list(files.values())
 
 
@@ -177,6 +181,15 @@ def _kv_table(d: dict[str, Any]) -> str:
 
 
 def write_html(rep: ScanReport, path: Path) -> Path:
+    """Write the self-contained HTML report to ``path`` (atomically)."""
+    page = render_html(rep)
+    with atomic_write(path) as fh:
+        fh.write(page)
+    return path
+
+
+def render_html(rep: ScanReport) -> str:
+    """The report page as one string (embedded PNGs)."""
     r = rep.report
     figs = figures(rep)
     reg = r["registration"]
@@ -233,6 +246,4 @@ def write_html(rep: ScanReport, path: Path) -> Path:
             cells.append(f"<td>{html.escape(txt)}</td>")
         parts.append("<tr>" + "".join(cells) + "</tr>")
     parts.append("</table></body></html>\n")
-    with atomic_write(path) as fh:
-        fh.write("".join(parts))
-    return path
+    return "".join(parts)
