@@ -102,7 +102,16 @@ def test_deterministic_for_a_seed(tmp_path):
     f = tmp_path / "s.ply"
     write_ply_points(f, sim.points)
     a = analyze(f, m, seed=4).to_dict()
-    b = analyze(f, m, seed=4).to_dict()
+    # the same points again, as an Open3D point cloud (the notebook route)
+    import open3d as o3d
+
+    from scans.load import load_points
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(load_points(f).points))
+    b = analyze(pc, m, seed=4).to_dict()
+    assert b["scan"]["format"] == "open3d"
+    for key in ("scan", "design"):
+        a.pop(key), b.pop(key)
     assert a == b
 
 
