@@ -198,3 +198,14 @@ def test_as_built_mesh_drops_bow_ties():
     sub = found_submesh(m, m.vertices, np.asarray(m.normals), found)
     assert solver.check(sub).summary["edge_length"]["std_rel"] < 1e-9
     assert 1 * 5 + 3 not in sub.metadata["vertex_map"]
+
+
+def test_residual_scale_is_estimated():
+    """A scan 1 % too large: --estimate-scale recovers 1/1.01 and the true edge length."""
+    m = solver.demo_mesh(rows=14, cols=10)
+    sim = simulate(m, seed=3, points=100_000)
+    r = analyze(sim.points * 1.01, m, seed=0, estimate_scale=True).to_dict()
+    assert r["registration"]["scale"] == pytest.approx(1 / 1.01, rel=5e-4)
+    truth = sim.truth["metrics"]["edge_length"]
+    assert r["edge_length"]["mean"] == pytest.approx(truth["mean"], rel=1e-3)
+    assert _within(r["edge_length"]["std_rel"], truth["std_rel"])
