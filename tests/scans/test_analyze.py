@@ -209,3 +209,31 @@ def test_residual_scale_is_estimated():
     truth = sim.truth["metrics"]["edge_length"]
     assert r["edge_length"]["mean"] == pytest.approx(truth["mean"], rel=1e-3)
     assert _within(r["edge_length"]["std_rel"], truth["std_rel"])
+
+
+def test_a_mesh_scan_in_stl(tmp_path):
+    """A triangulated (STL) scan of the as-built walls is sampled on load and analysed."""
+    import struct
+
+    from scans.model import wall_triangles
+
+    m = solver.demo_mesh(rows=14, cols=10)
+    sim = simulate(m, seed=5, points=1000, holes=0)  # only the as-built model and motion
+    b = sim.as_built
+    Vt, Tt, _ = wall_triangles(b, delta=strip_width(m) / 2, normals=b.normals, ks=8, kt=4)
+    T = sim.transform
+    Vt = Vt @ T[:3, :3].T + T[:3, 3]
+    tri = Vt[Tt].astype("<f4")
+    rec = b"".join(struct.pack("<3f", 0, 0, 0) + t.tobytes() + b"\0\0" for t in tri)
+    f = tmp_path / "scan.stl"
+    f.write_bytes(b"mesh scan".ljust(80, b" ") + struct.pack("<I", len(tri)) + rec)
+    rep = analyze(f, m, seed=0)
+    r = rep.to_dict()
+    assert r["scan"]["format"] == "stl"
+    t = sim.truth["metrics"]
+    assert _within(r["edge_length"]["std_rel"], t["edge_length"]["std_rel"])
+    assert _within(r["sphericity"]["std_rel"], t["sphericity"]["std_rel"])
+    M = np.array(r["registration"]["transform"]) @ T
+    here = b.vertices @ M[:3, :3].T + M[:3, 3]
+    found = np.array([row["found"] for row in rep.node_table], dtype=bool)
+    assert node_rms(found, _positions(rep), here) <= 0.005 * 20.0
