@@ -195,10 +195,12 @@ class NormalEquations:
         n = vars_.n_free
         self.n = n
         self.parts: list[dict[str, Any]] = []
+        self.rcols: list[IntArray] = []
         keys = [np.arange(n, dtype=np.int64) * (n + 1)]  # the diagonal, always present
         for res in residuals:
             c = res.cols
             rc = np.where(c >= 0, vars_.reduced[np.maximum(c, 0)], -1)
+            self.rcols.append(rc)
             k = rc.shape[1]
             pi, pj = np.triu_indices(k)
             a, b = rc[:, pi], rc[:, pj]
@@ -264,6 +266,32 @@ class NormalEquations:
             np.bincount(self.targets, weights=self._buf, minlength=self.nnz), dtype=np.float64
         )
         return data, g
+
+    def gradient(
+        self,
+        blocks: Sequence[tuple[FloatArray, FloatArray]],
+        rs: Sequence[FloatArray],
+        weights: Sequence[float],
+    ) -> FloatArray:
+        """``sum_t w_t J_t^T r_t`` for the Jacobians in ``blocks`` and other residuals ``rs``."""
+        g = np.zeros(self.n)
+        for part, (_, J), r, w in zip(self.parts, blocks, rs, weights, strict=True):
+            if w == 0.0 or part["count"] == 0:
+                continue
+            gv = (J * r[:, None]).reshape(-1)
+            if part["gidx"] is not None:
+                gv = gv[part["gidx"]]
+            g += w * np.bincount(part["gcols"], weights=gv, minlength=self.n)
+        return g
+
+    def jvp(
+        self, blocks: Sequence[tuple[FloatArray, FloatArray]], h: FloatArray
+    ) -> list[FloatArray]:
+        """``J_t h`` for every block (``h`` over the free variables)."""
+        hp = np.append(h, 0.0)  # index -1 (fixed or padding) reads 0
+        return [
+            np.einsum("ij,ij->i", J, hp[rc]) for (_, J), rc in zip(blocks, self.rcols, strict=True)
+        ]
 
     def matrix(self, data: FloatArray) -> sp.csc_matrix:
         """The upper triangle as a CSC matrix."""
@@ -337,6 +365,10 @@ class LinearSolver:
             self.cg_iterations += 1
         return x if float(np.linalg.norm(r)) <= rtol * bn else None
 
+    def resolve(self, b: FloatArray) -> FloatArray | None:
+        """Solve with the last factorisation (no refinement); None if there is none."""
+        return None if self._direct is None else self._direct(b)
+
     def solve(self, data: FloatArray, mu: float, b: FloatArray, rtol: float = 1e-2) -> FloatArray:
         d = data.copy()
         d[self.ne.diag] += mu
@@ -381,6 +413,7 @@ class LinearSolver:
             diag_pivot_thresh=0.0,
             options={"SymmetricMode": True},
         )
+        self._direct = lu.solve
         return np.asarray(lu.solve(b), dtype=np.float64)
 
 
@@ -530,6 +563,8 @@ def solve(
     callback: Callback | None = None,
     linear_solver: str = "qdldl",
     reuse_factor: bool = False,
+    accel: bool = True,
+    chord: int = 3,
 ) -> SolveResult:
     """Optimise ``mesh`` for ``terms`` by sparse Levenberg-Marquardt (§2.1).
 
@@ -562,6 +597,14 @@ def solve(
         Precondition CG with the previous factorisation and refactor only when
         CG stalls (qdldl only). Off by default: the inexact steps cost more LM
         iterations than the factorisations they save (measured at 5k and 20k).
+    accel : bool
+        Geodesic acceleration (Transtrum & Sethna 2012): a second-order step
+        correction from one extra residual evaluation and a solve with the
+        same factorisation, kept when ``|a| <= 0.75 |h|``.
+    chord : int
+        After an accepted step, up to this many chord steps: the new gradient
+        solved with the same factorisation (no new J^T J), kept while each
+        reduces the cost at least 4-fold (Shamanskii's method). 0 turns them off.
 
     Returns
     -------
@@ -595,8 +638,90 @@ def solve(
         callback,
         linear_solver,
         reuse_factor,
+        accel,
+        chord,
         t0,
     )
+
+
+def _accelerated(
+    h: FloatArray,
+    x: FloatArray,
+    free: IntArray,
+    blocks: list[tuple[FloatArray, FloatArray]],
+    weights: list[float],
+    ne: NormalEquations,
+    lin: LinearSolver,
+    evaluate: Callable[[FloatArray], list[tuple[FloatArray, FloatArray]]],
+    finite: Callable[[list[tuple[FloatArray, FloatArray]]], bool],
+    eps: float = 0.1,
+    alpha: float = 0.75,
+) -> FloatArray:
+    """``h + a / 2`` with the geodesic acceleration ``a`` (Transtrum & Sethna 2012), or ``h``.
+
+    ``r_vv``, the second directional derivative of the residuals along h, is a
+    finite difference; ``a`` solves the same damped system with ``J^T r_vv``.
+    The soft modes of a C-mesh family make the LM path curve strongly; this
+    follows the curve instead of shrinking the step.
+    """
+    xe = x.copy()
+    xe[free] += eps * h
+    be = evaluate(xe)
+    if not finite(be):
+        return h
+    jh = ne.jvp(blocks, h)
+    rvv = [
+        (2.0 / eps) * ((re - r) / eps - j)
+        for (re, _), (r, _), j in zip(be, blocks, jh, strict=True)
+    ]
+    a = lin.resolve(-ne.gradient(blocks, rvv, weights))
+    if a is None or not np.all(np.isfinite(a)):
+        return h
+    if float(np.linalg.norm(a)) > alpha * float(np.linalg.norm(h)):
+        return h
+    return h + 0.5 * a
+
+
+def _chord_steps(
+    x: FloatArray,
+    free: IntArray,
+    blocks: list[tuple[FloatArray, FloatArray]],
+    weights: list[float],
+    ne: NormalEquations,
+    lin: LinearSolver,
+    evaluate: Callable[[FloatArray], list[tuple[FloatArray, FloatArray]]],
+    max_steps: int,
+) -> tuple[FloatArray, list[tuple[FloatArray, FloatArray]], int]:
+    """Chord steps with the last factorisation while they pay (cost / 4 or better each)."""
+
+    def cost_of(bl: list[tuple[FloatArray, FloatArray]]) -> float:
+        return float(
+            sum(0.5 * w * float(np.dot(r, r)) for (r, _), w in zip(bl, weights, strict=True))
+        )
+
+    c0 = cost_of(blocks)
+    done = 0
+    for _ in range(max_steps):
+        if not c0 > 0:
+            break
+        g = ne.gradient(blocks, [r for r, _ in blocks], weights)
+        h = lin.resolve(-g)
+        if h is None or not np.all(np.isfinite(h)):
+            break
+        xk = x.copy()
+        xk[free] += h
+        bk = evaluate(xk)
+        if not all(np.all(np.isfinite(r)) and np.all(np.isfinite(J)) for r, J in bk):
+            break
+        ck = cost_of(bk)
+        if not ck < c0:
+            break
+        ratio = ck / c0
+        x, blocks, c0 = xk, bk, ck
+        done += 1
+        if ratio > 0.25:
+            break
+    return x, blocks, done
 
 
 def _lm(
@@ -610,6 +735,8 @@ def _lm(
     callback: Callback | None,
     linear_solver: str,
     reuse_factor: bool,
+    accel: bool,
+    chord: int,
     t0: float,
 ) -> SolveResult:
     vars_ = prob.vars
@@ -684,6 +811,7 @@ def _lm(
         nfev += 1
         return prob.evaluate(xx)
 
+    chord_steps = 0
     fresh = False  # blocks hold the evaluation at x with the current weights and planes
     for it in progress(range(max_iter + 1), total=max_iter + 1, desc="solve"):
         new_w = [weight_at(r.weight, it) for r in res]
@@ -727,21 +855,29 @@ def _lm(
                 mu *= nu
                 nu *= 2
                 continue
+            ht = h
+            if accel:
+                ht = _accelerated(h, x, free, blocks, weights, ne, lin, evaluate, finite)
             xn = x.copy()
-            xn[free] += h
+            xn[free] += ht
             bn = evaluate(xn)
             cn = float(sum(costs_of(bn, weights))) if finite(bn) else math.inf
             pred = 0.5 * float(np.dot(h, mu * h - g))
             rho = (cost - cn) / pred if pred > 0 else -1.0
             if math.isfinite(cn) and (cn < cost or (cn == cost and cost == 0)) and rho > 0:
                 accepted = True
-                step = float(np.linalg.norm(h))
+                step = float(np.linalg.norm(ht))
                 xnorm = float(np.linalg.norm(x[free]))
                 x = xn
                 blocks = bn
                 fresh = True
                 mu *= max(MU_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
+                if chord:
+                    x, blocks, nch = _chord_steps(
+                        x, free, blocks, weights, ne, lin, evaluate, chord
+                    )
+                    chord_steps += nch
                 break
             mu *= nu
             nu *= 2
@@ -797,9 +933,10 @@ def _lm(
         message += f"; max violation {final_mv:.3e} > ctol {ctol:g}"
     result = make_result(status, message)
     log.info(
-        "solve: %s (%d iterations, %.3f s, max violation %.2e)",
+        "solve: %s (%d iterations, %d chord steps, %.3f s, max violation %.2e)",
         message,
         result.nit,
+        chord_steps,
         result.time_s,
         result.max_violation,
     )

@@ -194,3 +194,11 @@ def test_collapse_is_detected() -> None:
     # hex fairness shrinks this mesh to a point, where every constraint vanishes with l -> 0
     assert res.status == -4 and not res.success
     assert "collapsed" in res.message
+
+
+@pytest.mark.parametrize("accel, chord", [(False, 0), (True, 0), (False, 3), (True, 3)])
+def test_step_variants_all_converge(accel: bool, chord: int) -> None:
+    m = _perturb(solver.demo_mesh(12, 10), 9)
+    res = solver.solve(m, accel=accel, chord=chord)
+    assert res.status == 1 and res.max_violation <= 1e-10
+    assert solver.check(res.mesh, tol=1e-8).is_cmesh
