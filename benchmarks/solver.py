@@ -189,6 +189,43 @@ def _spawn(which: str, size: int, seed: int, budget: float) -> dict[str, Any]:
     return dict(json.loads(r.stdout))
 
 
+def render(rows: list[dict[str, Any]]) -> float | None:
+    """Print the markdown table and the scaling exponent; returns the exponent."""
+    big = [r for r in rows if r["vertices"] >= 5000]
+    exponent = None
+    if len(big) >= 2:
+        x = np.log([r["vertices"] for r in big])
+        y = np.log([r["ours_time_s"] for r in big])
+        exponent = float(np.polyfit(x, y, 1)[0])
+    print(
+        "| vertices | runs | fabkit LM [s] | iterations | max violation | peak RSS [MB] "
+        "| least_squares trf/lsmr [s] | nfev | max violation | speed-up |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        if "scipy_time_s" in r:
+            conv = r["scipy_violation"] <= 1e-9
+            if conv:
+                speed = f"{r['speedup']:.0f}x"
+            elif r["speedup"] > 1:
+                speed = f"> {r['speedup']:.0f}x (scipy stopped unconverged)"
+            else:
+                speed = "n/a (scipy stopped unconverged)"
+            sc = (
+                f"{r['scipy_time_s']:.2f}{' (budget)' if r['scipy_budget_hit'] else ''} | "
+                f"{r['scipy_nfev']} | {r['scipy_violation']:.1e} | {speed}"
+            )
+        else:
+            sc = "- | - | - | -"
+        print(
+            f"| {r['vertices']} | {r['runs']} | {r['ours_time_s']:.3f} | {r['ours_iterations']} | "
+            f"{r['ours_violation']:.1e} | {r['ours_peak_rss_mb']:.0f} | {sc} |"
+        )
+    if exponent is not None:
+        print(f"\nscaling exponent of the fabkit LM time (vertices >= 5000): n^{exponent:.2f}")
+    return exponent
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), choices=list(SIZES))
@@ -197,12 +234,17 @@ def main() -> None:
     p.add_argument("--scipy-budget", type=float, default=20.0, help="seconds per scipy run")
     p.add_argument("--no-scipy", action="store_true")
     p.add_argument("--json", help="also write the results here")
+    p.add_argument("--render", help="only print the table of a results file written by --json")
     p.add_argument("--child", choices=["ours", "scipy"], help=argparse.SUPPRESS)
     p.add_argument("--size", type=int, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:
         _child(args)
+        return
+    if args.render:
+        with open(args.render, encoding="utf-8") as fh:
+            render(json.load(fh)["rows"])
         return
     rows: list[dict[str, Any]] = []
     for size in args.sizes:
@@ -232,30 +274,7 @@ def main() -> None:
             )
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
-    big = [r for r in rows if r["vertices"] >= 5000]
-    exponent = None
-    if len(big) >= 2:
-        x = np.log([r["vertices"] for r in big])
-        y = np.log([r["ours_time_s"] for r in big])
-        exponent = float(np.polyfit(x, y, 1)[0])
-    print(
-        "| vertices | runs | fabkit LM [s] | iterations | max violation | peak RSS [MB] "
-        "| least_squares trf/lsmr [s] | nfev | max violation | speed-up |"
-    )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for r in rows:
-        sc = (
-            f"{r['scipy_time_s']:.2f}{' (budget)' if r['scipy_budget_hit'] else ''} | "
-            f"{r['scipy_nfev']} | {r['scipy_violation']:.1e} | {r['speedup']:.0f}x"
-            if "scipy_time_s" in r
-            else "- | - | - | -"
-        )
-        print(
-            f"| {r['vertices']} | {r['runs']} | {r['ours_time_s']:.3f} | {r['ours_iterations']} | "
-            f"{r['ours_violation']:.1e} | {r['ours_peak_rss_mb']:.0f} | {sc} |"
-        )
-    if exponent is not None:
-        print(f"\nscaling exponent of the fabkit LM time (vertices >= 5000): n^{exponent:.2f}")
+    exponent = render(rows)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump({"rows": rows, "exponent": exponent}, fh, indent=2)
