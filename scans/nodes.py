@@ -105,7 +105,12 @@ def _plane(
 
 
 def _hinge_plane(
-    X: FloatArray, m: FloatArray, c0: FloatArray, d0: FloatArray, u_dir: FloatArray
+    X: FloatArray,
+    m: FloatArray,
+    c0: FloatArray,
+    d0: FloatArray,
+    u_dir: FloatArray,
+    twist: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, float]:
     """The wall's tangent plane at the guessed hinge, from a bilinear (twisted) fit.
 
@@ -113,6 +118,9 @@ def _hinge_plane(
     central line by the twist; fitting ``z = a + b u + c t + k u t`` in the
     wall's frame (u away from the hinge, t along it, z across) and taking the
     tangent plane at ``u = t = 0`` removes that bias from the hinge direction.
+    ``twist = (w - v, n(w))`` (current guesses for the wall's other end) fixes
+    the twist rate ``k = <n(w) - n(v), z> / <w - v, u>`` (Def. 2.1) instead of
+    fitting it, which avoids extrapolating c to the hinge with a free slope.
     """
     et = d0 - (d0 @ m) * m
     et /= np.linalg.norm(et)
@@ -121,8 +129,14 @@ def _hinge_plane(
         eu = -eu
     R = X - c0
     u, t, z = R @ eu, R @ et, R @ m
-    A = np.column_stack([np.ones_like(u), u, t, u * t])
-    (a, b, c, _k), *_ = np.linalg.lstsq(A, z, rcond=None)
+    if twist is not None:
+        wv, nw = twist
+        k = float((nw - d0) @ m) / max(float(wv @ eu), 1e-9)
+        A = np.column_stack([np.ones_like(u), u, t])
+        (a, b, c), *_ = np.linalg.lstsq(A, z - k * u * t, rcond=None)
+    else:
+        A = np.column_stack([np.ones_like(u), u, t, u * t])
+        (a, b, c, _k), *_ = np.linalg.lstsq(A, z, rcond=None)
     n = m - b * eu - c * et
     n /= np.linalg.norm(n)
     return n, float(n @ (c0 + a * m))
@@ -187,6 +201,7 @@ def recover_nodes(
     min_points: int = 15,
     passes: int = 3,
     min_angle_deg: float = 8.0,
+    fixed_twist: bool = True,
 ) -> NodeFit:
     """Fit every node's hinge line and height from the scan ``points`` (design frame).
 
@@ -270,7 +285,8 @@ def recover_nodes(
                     continue
                 if nk @ M[k] < 0:
                     nk = -nk
-                nk, ck = _hinge_plane(Xk[keep], nk, c0, d0, U[k])
+                tw = (guess_pos[other[k]] - c0, guess_dir[other[k]]) if fixed_twist else None
+                nk, ck = _hinge_plane(Xk[keep], nk, c0, d0, U[k], tw)
                 fits.append((k, nk, ck, Xk[keep], sig))
             if len(fits) < 2:
                 reason[v] = f"{len(fits)} wall(s) with at least {min_points} points"
