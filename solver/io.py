@@ -271,7 +271,10 @@ def from_dict(doc: Any, path: str | os.PathLike[str] = "<dict>") -> CMesh:
         raise FormatError(p, f'key "metadata" must be an object, got {type(meta).__name__}')
     extra = {k: v for k, v in doc.items() if k not in _KNOWN_KEYS}
     try:
-        return CMesh(V, F, N, units=units, kind=kind, metadata=meta, extra=extra)
+        return CMesh(
+            V, F, N, units=units, kind="quad" if kind == "quad" else "hex", metadata=meta,
+            extra=extra,
+        )  # fmt: skip
     except MeshError as exc:
         raise FormatError(p, str(exc)) from None
 

@@ -31,17 +31,3 @@ def hex_scan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SimulatedS
     sim = simulate(hex_design(), seed=12, units="mm", edge_std=0.035, sphericity_std=0.005)
     p, _ = write_scan(sim, d / "scan.ply")
     return p, sim
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Skip this folder's ``slow`` tests unless ``-m`` names them (e.g. ``-m slow``).
-
-    The benchmark-size scan takes about 30 s; the default run stays short.
-    """
-    if "slow" in (config.getoption("-m") or ""):
-        return
-    here = Path(__file__).parent
-    skip = pytest.mark.skip(reason="slow: run with -m slow")
-    for item in items:
-        if "slow" in item.keywords and here in Path(str(item.fspath)).parents:
-            item.add_marker(skip)
