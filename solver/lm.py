@@ -565,6 +565,7 @@ def solve(
     reuse_factor: bool = False,
     accel: bool = True,
     chord: int = 3,
+    mu_res: float = 0.0,
 ) -> SolveResult:
     """Optimise ``mesh`` for ``terms`` by sparse Levenberg-Marquardt (§2.1).
 
@@ -605,6 +606,10 @@ def solve(
         After an accepted step, up to this many chord steps: the new gradient
         solved with the same factorisation (no new J^T J), kept while each
         reduces the cost at least 4-fold (Shamanskii's method). 0 turns them off.
+    mu_res : float
+        Floor of the damping relative to the residual norm, ``mu >= mu_res |r|``
+        (Fan & Yuan 2005). 1e-3 took 20k vertices in 6 instead of 7 iterations,
+        but slows problems whose minimum has a nonzero residual; off by default.
 
     Returns
     -------
@@ -613,7 +618,8 @@ def solve(
     t0 = time.perf_counter()
     if not (isinstance(max_iter, int) and max_iter >= 0):
         raise SolverError(f"`max_iter` must be an integer >= 0, got {max_iter!r}")
-    for name, v in (("ctol", ctol), ("ftol", ftol), ("xtol", xtol), ("gtol", gtol), ("mu0", mu0)):
+    checks = (("ctol", ctol), ("ftol", ftol), ("xtol", xtol), ("gtol", gtol), ("mu0", mu0))
+    for name, v in (*checks, ("mu_res", mu_res)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise SolverError(f"`{name}` must be a finite number >= 0, got {v!r}")
     terms = [CLen(), CNorm(), CAngle()] if terms is None else list(terms)
@@ -640,6 +646,7 @@ def solve(
         reuse_factor,
         accel,
         chord,
+        mu_res,
         t0,
     )
 
@@ -737,6 +744,7 @@ def _lm(
     reuse_factor: bool,
     accel: bool,
     chord: int,
+    mu_res: float,
     t0: float,
 ) -> SolveResult:
     vars_ = prob.vars
@@ -845,7 +853,10 @@ def _lm(
         step = 0.0
         for _ in range(60):
             try:
-                h = lin.solve(data, mu, -g)
+                # optional Fan-Yuan floor mu >= c |r| (zero-residual problems with
+                # non-isolated solutions, such as the C-mesh family)
+                mu_eff = max(mu, mu_res * math.sqrt(2.0 * cost))
+                h = lin.solve(data, mu_eff, -g)
             except (ValueError, RuntimeError, ArithmeticError) as exc:
                 log.debug("factorisation failed (%s); raising the damping", exc)
                 mu *= nu
@@ -862,7 +873,7 @@ def _lm(
             xn[free] += ht
             bn = evaluate(xn)
             cn = float(sum(costs_of(bn, weights))) if finite(bn) else math.inf
-            pred = 0.5 * float(np.dot(h, mu * h - g))
+            pred = 0.5 * float(np.dot(h, mu_eff * h - g))
             rho = (cost - cn) / pred if pred > 0 else -1.0
             if math.isfinite(cn) and (cn < cost or (cn == cost and cost == 0)) and rho > 0:
                 accepted = True

@@ -202,3 +202,11 @@ def test_step_variants_all_converge(accel: bool, chord: int) -> None:
     res = solver.solve(m, accel=accel, chord=chord)
     assert res.status == 1 and res.max_violation <= 1e-10
     assert solver.check(res.mesh, tol=1e-8).is_cmesh
+
+
+def test_residual_damping_floor_option() -> None:
+    m = _perturb(solver.demo_mesh(12, 10), 10)
+    res = solver.solve(m, mu_res=1e-3)
+    assert res.status == 1 and res.max_violation <= 1e-10
+    with pytest.raises(SolverError):
+        solver.solve(m, mu_res=-1.0)
