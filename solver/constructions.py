@@ -324,6 +324,18 @@ def _curve(spine: str, length: float) -> Callable[[FloatArray], FloatArray]:
     raise MeshError(f"unknown spine {spine!r}; choose arc, helix, trefoil or line")
 
 
+def _max_curvature(c: Callable[[FloatArray], FloatArray], samples: int = 4001) -> float:
+    """Largest curvature of the curve ``c(t)``, t in [0, 1], by central differences."""
+    t = np.linspace(0.0, 1.0, samples)
+    h = t[1] - t[0]
+    P = c(t)
+    d1 = np.gradient(P, h, axis=0)
+    d2 = np.gradient(d1, h, axis=0)
+    speed = np.linalg.norm(d1, axis=1)
+    kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(speed, 1e-300) ** 3
+    return float(kappa[2:-2].max())
+
+
 def _rmf(c: Callable[[FloatArray], FloatArray], samples: int) -> tuple[FloatArray, ...]:
     """Rotation-minimising frame along a curve (double reflection, Wang et al. 2008)."""
     t = np.linspace(0.0, 1.0, samples)
@@ -382,7 +394,20 @@ def pipe(
     s = (i - j) * ds
     s = s - s.min()
     total = float(s.max()) if s.max() > 0 else length
-    L = spine_length if spine_length is not None else 1.3 * total
+    # A pipe folds through itself where the spine bends tighter than the pipe radius:
+    # curvature scales as 1/L, so the default spine is long enough to keep
+    # radius * curvature <= 2/3, and an explicit one that folds is refused.
+    k1 = _max_curvature(_curve(spine, 1.0))
+    L_min = 1.5 * k1 * radius
+    if spine_length is None:
+        L = max(1.3 * total, L_min)
+    else:
+        L = spine_length
+        if k1 * radius >= L:
+            raise MeshError(
+                f"the {spine} spine of length {L:g} bends tighter (radius {L / k1:.3g} {units}) "
+                f"than the pipe radius {radius:g}: the surface would fold through itself"
+            )
     curve = _curve(spine, L)
     t, P, T, U, W, sarc = _rmf(curve, 4000)
     if sarc[-1] < total:

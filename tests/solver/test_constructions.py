@@ -146,3 +146,17 @@ def test_grid_faces_orientation() -> None:
     F = grid_faces(3, 4)
     assert F.shape == (6, 4)
     assert F[0].tolist() == [0, 4, 5, 1]
+
+
+@pytest.mark.parametrize("spine", ["arc", "helix", "trefoil"])
+def test_pipe_default_spine_does_not_fold(spine: str) -> None:
+    # the spine must bend less tightly than the pipe radius, or the surface folds
+    p = solver.pipe(24, 12, length=20.0, radius=120.0, spine=spine)
+    fa = normalize(face_area_vectors(p.vertices, p.faces))
+    nf = normalize(np.asarray(p.normals)[p.faces].mean(axis=1))
+    assert np.min(np.einsum("ij,ij->i", fa, nf)) > 0.5
+
+
+def test_pipe_refuses_a_folding_spine() -> None:
+    with pytest.raises(solver.MeshError, match="fold"):
+        solver.pipe(radius=120.0, spine="arc", spine_length=200.0)
