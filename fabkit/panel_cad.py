@@ -35,6 +35,7 @@ import json
 import logging
 import math
 import os
+import re
 import tempfile
 import time
 from dataclasses import dataclass
@@ -427,11 +428,32 @@ def _temp_beside(target: Path, suffix: str) -> Any:
         raise
 
 
+#: Timestamp written into every STEP header, so that the same input gives the same bytes
+#: (OCCT writes the current time; ``SOURCE_DATE_EPOCH`` overrides, as for reproducible builds).
+#: OCCT also numbers products and assembly usages with per-process counters, so panel files
+#: are byte-identical between runs of the same command, not between exports within one
+#: process; the assembly's colour styles come out in an order that varies between runs.
+_STEP_TIME_RE = re.compile(rb"(FILE_NAME\('[^']*',')[0-9T:\-]+(')")
+
+
+def _step_time() -> bytes:
+    epoch = int(os.environ.get("SOURCE_DATE_EPOCH", "0"))
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(epoch)).encode()
+
+
+def _fix_step_header(path: str) -> None:
+    """Replace OCCT's wall-clock timestamp in ``FILE_NAME`` by :func:`_step_time`."""
+    data = Path(path).read_bytes()
+    fixed = _STEP_TIME_RE.sub(lambda m: m.group(1) + _step_time() + m.group(2), data, count=1)
+    Path(path).write_bytes(fixed)
+
+
 def _write_step(shape: cq.Shape, target: Path) -> None:
     import cadquery as cq
 
     with _temp_beside(target, ".step") as tmp:
         cq.exporters.export(shape, tmp, exportType="STEP")
+        _fix_step_header(tmp)
 
 
 def _colour(value: float, hi: float) -> tuple[float, float, float]:
@@ -541,6 +563,7 @@ def export_panels(
         )
     with _temp_beside(out / "panels.step", ".step") as tmp:
         assy.export(tmp, exportType="STEP")
+        _fix_step_header(tmp)
     t2 = time.perf_counter()
     written = [*files, "panels.step"]
     if stl:

@@ -409,3 +409,28 @@ def test_deep_supports_stop_where_node_axes_cross(
         axis=1,
     )
     assert r.max() <= geo.radii[0] + 1e-9 and r.min() > 0
+
+
+def test_step_files_are_byte_identical_on_rerun(tmp_path: Path) -> None:
+    """OCCT writes the wall-clock time into the STEP header; it is fixed, so reruns match."""
+    import subprocess
+    import sys
+    import time as _time
+
+    k = solver.knet(5, 5, length=20.0, step=0.1, angle=80.0)
+    mesh = solver.write(
+        solver.offset(k, -0.4 * k.metadata["construction"]["scale"]), tmp_path / "m.cmesh.json"
+    )
+    for i, d in enumerate(("a", "b")):
+        if i:
+            _time.sleep(1.1)  # the header time has a resolution of one second
+        cmd = [sys.executable, "-m", "fabkit", "-q", "export", "panels", str(mesh)]
+        subprocess.run([*cmd, "--out", str(tmp_path / d), "--thickness", "4"], check=True)
+    # per-panel files only: OCCT orders the colour styles of the assembly (panels.step)
+    # differently from process to process (a known limit, docs/panels.md)
+    names = sorted(p.name for p in (tmp_path / "a").glob("P*.step"))
+    assert "P0001.step" in names
+    for name in names:
+        a = (tmp_path / "a" / name).read_bytes()
+        assert a == (tmp_path / "b" / name).read_bytes(), name
+        assert b"1970-01-01T00:00:00" in a
