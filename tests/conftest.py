@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import settings
 
 import solver
 from solver import CMesh
+
+# Property tests: the same examples on every run (CI never flakes on a new random case)
+# and no example database written into the checkout (tests write only under tmp_path).
+settings.register_profile("fabkit", derandomize=True, database=None)
+settings.load_profile("fabkit")
 
 
 @pytest.fixture(scope="session")
