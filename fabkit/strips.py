@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from solver.errors import FabkitError
-from solver.geometry import edge_cosines, edge_lengths, normalize
+from solver.geometry import normalize
 from solver.mesh import CMesh, IntArray, Strip
 from solver.metrics import Metrics
 
@@ -411,40 +411,6 @@ def collapse_kind(metrics: Metrics) -> tuple[Kind, float | None]:
     return "polyline", None
 
 
-def wider_sense(mesh: CMesh, tol: float = 1e-6) -> dict[str, Any] | None:
-    """Is ``mesh`` a hex C-mesh in the wider sense (Lemma 4.1, Fig. 16)?
-
-    Two edge lengths (each constant within ``tol`` relative to the mean), and for
-    every edge v w the angle condition ``cos gamma = l_vw / 2R`` with one common R
-    (within ``tol`` in the cosine). Returns ``{"lengths": [...], "radius": R or None}``
-    or None.
-    """
-    if mesh.kind != "hex" or mesh.normals is None:
-        return None
-    V = mesh.vertices
-    E = mesh.edges
-    L = edge_lengths(V, E)
-    lbar = float(L.mean())
-    Ls = np.sort(L)
-    if len(Ls) > 1:
-        k = int(np.argmax(np.diff(Ls)))
-        groups = [Ls[: k + 1], Ls[k + 1 :]]
-    else:
-        groups = [Ls]
-    if any(float(g[-1] - g[0]) > tol * lbar for g in groups):
-        return None
-    c0, c1 = edge_cosines(V, normalize(np.asarray(mesh.normals)), E)
-    c = np.concatenate([c0, c1])
-    LL = np.concatenate([L, L])
-    q = float(np.sum(c * LL) / np.sum(LL * LL))  # least-squares 1 / 2R
-    if float(np.max(np.abs(c - q * LL))) > tol:
-        return None
-    return {
-        "lengths": [float(g.mean()) for g in groups],
-        "radius": None if abs(q) * lbar <= tol else 1.0 / (2.0 * abs(q)),
-    }
-
-
 def mesh_strips(mesh: CMesh, glued: int = 0) -> list[Strip]:
     """Quad: maximal edge polylines of each family; hex: zigzag strips for ``glued`` (§4.2.3)."""
     if mesh.kind == "hex":
@@ -513,7 +479,7 @@ def flatten(
     opt = options or Options()
     if mesh.normals is None:
         raise FabricationError("the mesh has no vertex normals n(v); hinges need them")
-    wide = None if metrics.is_cmesh else wider_sense(mesh, float(metrics.summary["tol"]))
+    wide = metrics.summary.get("wider_sense")
     if wide is not None:
         log.info(
             "hex C-mesh in the wider sense (edge lengths %s): polyline bands",

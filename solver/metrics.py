@@ -19,6 +19,9 @@ Definitions (all relative quantities are divided by the mean edge length l̄):
 * **is_cmesh**: ``max_dev_rel``, ``cos_max_dev`` and sphericity ``max_dev_rel`` all <= tol.
 * **collapse**: ``"straight"`` (is_cmesh and R = infinity), ``"circle"`` (is_cmesh, finite R)
   or ``"none"``.
+* **wider_sense**: for a hex mesh that is not a C-mesh, ``{"lengths": [l1, l2], "radius"}``
+  when it is one in the wider sense (Lemma 4.1: two constant edge lengths and
+  cos gamma = l_vw / 2R with one R, :func:`wider_sense`), else ``null``.
 """
 
 from __future__ import annotations
@@ -96,6 +99,14 @@ class Metrics:
             f"  collapse      {s['collapse']}",
             f"  is_cmesh      {'yes' if s['is_cmesh'] else 'NO'} (tol {s['tol']:g} relative to l)",
         ]
+        ws = s.get("wider_sense")
+        if ws:
+            R_ws = "infinite" if ws["radius"] is None else f"{ws['radius']:.6g} {u}"
+            lines.append(
+                "  wider sense   yes: a hex C-mesh with edge lengths "
+                + ", ".join(f"{x:.6g}" for x in ws["lengths"])
+                + f" {u} and one R = {R_ws} (Lemma 4.1)"
+            )
         if not s["is_cmesh"]:
             lines.append("  worst vertices (score = sum of incident deviations / l):")
             for w in self.worst_vertices:
@@ -231,6 +242,8 @@ def check(mesh: CMesh, tol: float = 1e-6) -> Metrics:
         "twist": {"mean": tw_mean, "std": tw_std, "max": float(tw.max())},
         "collapse": collapse,
         "is_cmesh": ok,
+        # hex meshes with two edge lengths and one R (Lemma 4.1); null otherwise
+        "wider_sense": None if ok else wider_sense(mesh.with_normals(N), tol),
         "tol": float(tol),
     }
     return Metrics(
@@ -272,3 +285,37 @@ def _mean_star_length2(mesh: CMesh, L: FloatArray, verts: IntArray) -> FloatArra
     np.add.at(c, E[:, 0], 1.0)
     np.add.at(c, E[:, 1], 1.0)
     return s[verts] / c[verts]
+
+
+def wider_sense(mesh: CMesh, tol: float = 1e-6) -> dict[str, Any] | None:
+    """Is ``mesh`` a hex C-mesh in the wider sense (Lemma 4.1, Fig. 16)?
+
+    Two edge lengths (each constant within ``tol`` relative to the mean), and for
+    every edge v w the angle condition ``cos gamma = l_vw / 2R`` with one common R
+    (within ``tol`` in the cosine). Returns ``{"lengths": [...], "radius": R or None}``
+    or None.
+    """
+    if mesh.kind != "hex" or mesh.normals is None:
+        return None
+    V = mesh.vertices
+    E = mesh.edges
+    L = edge_lengths(V, E)
+    lbar = float(L.mean())
+    Ls = np.sort(L)
+    if len(Ls) > 1:
+        k = int(np.argmax(np.diff(Ls)))
+        groups = [Ls[: k + 1], Ls[k + 1 :]]
+    else:
+        groups = [Ls]
+    if any(float(g[-1] - g[0]) > tol * lbar for g in groups):
+        return None
+    c0, c1 = edge_cosines(V, normalize(np.asarray(mesh.normals)), E)
+    c = np.concatenate([c0, c1])
+    LL = np.concatenate([L, L])
+    q = float(np.sum(c * LL) / np.sum(LL * LL))  # least-squares 1 / 2R
+    if float(np.max(np.abs(c - q * LL))) > tol:
+        return None
+    return {
+        "lengths": [float(g.mean()) for g in groups],
+        "radius": None if abs(q) * lbar <= tol else 1.0 / (2.0 * abs(q)),
+    }

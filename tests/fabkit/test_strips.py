@@ -10,6 +10,7 @@ import pytest
 import solver
 from fabkit import labels
 from fabkit import strips as S
+from solver.metrics import wider_sense
 
 
 @pytest.fixture(scope="module")
@@ -287,7 +288,8 @@ def test_hex_in_the_wider_sense_gets_polyline_bands() -> None:
     hexm = solver.brickwall(quad)
     met = solver.check(hexm)
     assert not met.is_cmesh  # two edge lengths
-    ws = S.wider_sense(hexm)
+    ws = met.summary["wider_sense"]  # fabkit check reports Lemma 4.1
+    assert ws == wider_sense(hexm)
     assert ws is not None and ws["lengths"] == pytest.approx([12.0, 20.0]) and ws["radius"] is None
     lay = _layout(hexm, glued=0)
     assert lay.kind == "polyline" and not lay.forced
@@ -300,7 +302,8 @@ def test_hex_in_the_wider_sense_gets_polyline_bands() -> None:
     # a generic perturbation is neither
     V2 = hexm.vertices.copy()
     V2[10, 2] += 1.0
-    assert S.wider_sense(hexm.with_vertices(V2)) is None
+    assert wider_sense(hexm.with_vertices(V2)) is None
+    assert solver.check(hexm.with_vertices(V2)).summary["wider_sense"] is None
 
 
 def test_polyline_kerf_is_the_mitre_offset(knet: solver.CMesh) -> None:

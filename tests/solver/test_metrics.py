@@ -92,3 +92,20 @@ def test_random_mesh_is_not_cmesh() -> None:
     met = solver.check(CMesh(V, grid_faces(6, 6)))
     assert not met.is_cmesh
     assert met.summary["edge_length"]["std_rel"] > 1e-3
+
+
+def test_wider_sense_hex_is_reported() -> None:
+    """Lemma 4.1: a brick wall on a 20 x 12 mm rectangular grid has two lengths, planar stars."""
+    from solver.metrics import wider_sense
+
+    i, j = np.meshgrid(np.arange(9.0), np.arange(8.0), indexing="ij")
+    V = np.column_stack([i.ravel() * 20.0, j.ravel() * 12.0, np.zeros(72)])
+    hexm = solver.brickwall(CMesh(V, grid_faces(9, 8), np.tile([0.0, 0.0, 1.0], (72, 1))))
+    met = solver.check(hexm)
+    assert not met.is_cmesh
+    ws = met.summary["wider_sense"]
+    assert ws == wider_sense(hexm)
+    assert ws["lengths"] == pytest.approx([12.0, 20.0], abs=1e-12) and ws["radius"] is None
+    assert "wider sense   yes" in met.table()
+    # a quad C-mesh, or a hex C-mesh with one length, is not reported as wider sense
+    assert solver.check(solver.brickwall(solver.knet(8, 9))).summary["wider_sense"] is None
