@@ -25,7 +25,7 @@ import solver
 from solver import CMesh, FormatError
 from solver.geometry import edge_lengths, normalize
 
-from .asbuilt import found_submesh
+from .asbuilt import found_submesh, star_sphericity
 from .errors import RegistrationError, ScanError
 from .load import MAX_POINTS, PointData, load_points
 from .model import Surface, grid_walls, mean_edge_length, mesh_normals, strip_width, wall_triangles
@@ -66,15 +66,20 @@ class ScanReport:
     distances: FloatArray
     scan_points: FloatArray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
     scan_colors: FloatArray | None = field(repr=False, default=None)
+    sphericity_rel: FloatArray = field(repr=False, default_factory=lambda: np.zeros(0))
 
     @property
     def status(self) -> str:
         return str(self.report["status"])
 
     def metrics_arrays(self) -> dict[str, FloatArray]:
-        """Per-edge ``edge_dev_rel`` and per-star ``sphericity_rel`` of the as-built mesh."""
+        """Per-edge ``edge_dev_rel`` of the as-built mesh and per-star ``sphericity_rel``.
+
+        The stars are every one whose node and neighbours were found (the
+        report's ``sphericity``), a superset of the as-built mesh's closed stars.
+        """
         m = solver.check(self.as_built)
-        return {"edge_dev_rel": m.edge_dev_rel, "sphericity_rel": m.sphericity_rel}
+        return {"edge_dev_rel": m.edge_dev_rel, "sphericity_rel": self.sphericity_rel}
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON-ready report (what ``report.json`` holds)."""
@@ -357,6 +362,11 @@ def analyze(
         },
     )
     metrics = solver.check(as_built)
+    # every star whose nodes were all found, not only those left closed in the as-built
+    # mesh: a missing node drops whole faces, and with them stars it is not part of
+    _, sph_rel, sph_summary = star_sphericity(
+        mesh, built_pos, dirs, found, float(metrics.summary["edge_length"]["mean"])
+    )
     design_ref = mesh if surface == "walls" else solver.offset(mesh.with_normals(N), delta)
     design_metrics = solver.check(design_ref)
     dist = signed_distances(mesh, N, delta, surface, Pd)
@@ -366,6 +376,7 @@ def analyze(
         fit=fit,
         built_pos=built_pos,
         metrics=metrics,
+        sphericity=sph_summary,
         design_metrics=design_metrics,
         reg=reg,
         T_total=T_total,
@@ -381,7 +392,9 @@ def analyze(
         seed=seed,
         min_confidence=min_confidence,
     )
-    return ScanReport(report, mesh, as_built, fit, node_table, edge_table, dist, Pd, colors)
+    return ScanReport(
+        report, mesh, as_built, fit, node_table, edge_table, dist, Pd, colors, sph_rel
+    )
 
 
 def _build_report(
@@ -391,6 +404,7 @@ def _build_report(
     fit: NodeFit,
     built_pos: FloatArray,
     metrics: solver.Metrics,
+    sphericity: dict[str, float],
     design_metrics: solver.Metrics,
     reg: Registration,
     T_total: FloatArray,
@@ -481,9 +495,7 @@ def _build_report(
         "edge_length": {
             k: s["edge_length"][k] for k in ("mean", "std", "std_rel", "max_dev_rel", "min", "max")
         },
-        "sphericity": {
-            k: s["sphericity"][k] for k in ("mean_rel", "std_rel", "max_rel", "max_dev_rel")
-        },
+        "sphericity": dict(sphericity),
         "angle": {k: s["angle"][k] for k in ("mean_deg", "std_deg", "max_dev_deg", "cos_max_dev")},
         "radius": s["radius"],
         "edges": {"measured": int(ef.sum()), "total": int(len(E))},

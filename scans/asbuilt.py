@@ -8,8 +8,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from solver import CMesh, MeshError
+from solver.geometry import sphericity
 
 IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
 
 
 def _fans(F: IntArray, v: int, faces: IntArray) -> list[list[int]]:
@@ -96,3 +98,59 @@ def found_submesh(
         kind=design.kind,
         metadata=meta,
     )
+
+
+def measurable_stars(design: CMesh, found: NDArray[np.bool_]) -> IntArray:
+    """Interior vertices of ``design`` whose node and star neighbours were all found.
+
+    The sphericity of a star (§6.2) needs only v and its neighbours, so it is
+    measurable even when a face around v is dropped for a missing node farther
+    along that face (on the hex brick wall, a boundary node whose two walls are
+    collinear removes its hexagon and, with it, the closed stars of its interior
+    vertices, although their own nodes are all seen).
+    """
+    iv = design.interior_vertices
+    nb = design.stars[iv]
+    ok = found[iv] & np.where(nb >= 0, found[np.maximum(nb, 0)], True).all(axis=1)
+    return np.asarray(iv[ok], dtype=np.int64)
+
+
+def star_sphericity(
+    design: CMesh,
+    positions: FloatArray,
+    directions: FloatArray,
+    found: NDArray[np.bool_],
+    lbar: float,
+) -> tuple[IntArray, FloatArray, dict[str, float]]:
+    """Sphericity of every measurable star, with the definition of ``solver.check``.
+
+    Parameters
+    ----------
+    design : the design (its star topology).
+    positions, directions : (n, 3) float64 recovered nodes and hinge directions
+        (rows of missing nodes are not read).
+    found : (n,) bool
+    lbar : mean edge length the diameters are divided by (the as-built mesh's).
+
+    Returns
+    -------
+    verts : (k,) int64 design vertices measured.
+    sph : (k,) float64 star diameters / ``lbar``.
+    summary : ``mean_rel``, ``std_rel``, ``max_rel``, ``max_dev_rel`` as in
+        ``solver.check(...).summary["sphericity"]``, plus ``stars`` (= k).
+    """
+    verts = measurable_stars(design, found)
+    if len(verts) == 0:
+        raise MeshError("no star of the design has its node and all its neighbours found")
+    V = np.where(found[:, None], positions, 0.0)
+    diam, _ = sphericity(V, design.stars, verts, orient=directions[verts])
+    sph = diam / lbar
+    mean = float(np.mean(sph))
+    summary = {
+        "mean_rel": mean,
+        "std_rel": float(np.std(sph)),
+        "max_rel": float(np.max(sph)),
+        "max_dev_rel": float(np.max(np.abs(sph - mean))),
+        "stars": int(len(verts)),
+    }
+    return verts, sph, summary

@@ -1,0 +1,54 @@
+"""The as-built mesh and the stars measured on it (missing nodes are never invented)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import solver
+from scans.asbuilt import found_submesh, measurable_stars, star_sphericity
+from scans.simulate import as_built_model
+
+
+def _hex() -> solver.CMesh:
+    q = solver.demo_mesh()
+    return solver.brickwall(q.with_vertices(q.vertices * (14.0 / 20.0)))
+
+
+def test_stars_of_found_nodes_are_measured_although_a_face_is_dropped():
+    """A missing boundary node drops its hexagon, not the stars of its face's other nodes."""
+    built = as_built_model(_hex(), edge_std=0.035, sphericity_std=0.005, seed=3)
+    n = built.n_vertices
+    iv = built.interior_vertices
+    bnd = np.setdiff1d(np.arange(n), iv)
+    deg = np.bincount(built.edges.ravel(), minlength=n)
+    v = int(bnd[deg[bnd] == 2][len(bnd) // 4])  # a boundary node of one hexagon
+    found = np.ones(n, dtype=bool)
+    found[v] = False
+    nb = built.stars[iv]
+    expected = iv[~(nb == v).any(axis=1)]  # every interior star that does not use v
+    verts = measurable_stars(built, found)
+    assert np.array_equal(verts, expected)
+    closed = found_submesh(built, built.vertices, built.normals, found).interior_vertices
+    assert len(verts) > len(closed)  # the dropped face took stars that are measurable
+    full = solver.check(built)
+    lbar = float(full.summary["edge_length"]["mean"])
+    got, sph, summary = star_sphericity(built, built.vertices, built.normals, found, lbar)
+    # exactly solver.check's per-star values on the stars measured
+    ref = full.sphericity_rel[np.searchsorted(iv, got)]
+    np.testing.assert_allclose(sph, ref, rtol=1e-12, atol=1e-15)
+    assert summary["std_rel"] == pytest.approx(float(np.std(ref)), rel=1e-12)
+    assert summary["stars"] == len(iv) - int((nb == v).any(axis=1).sum())
+
+
+def test_a_star_with_a_missing_neighbour_is_not_measured():
+    built = as_built_model(_hex(), seed=4)
+    iv = built.interior_vertices
+    found = np.ones(built.n_vertices, dtype=bool)
+    found[iv[0]] = False
+    nbrs = built.stars[iv[0]]
+    verts = measurable_stars(built, found)
+    assert iv[0] not in verts
+    assert not np.isin(nbrs[nbrs >= 0], verts).any()  # each of their stars uses it
+    for u in verts:
+        assert found[u] and found[built.stars[u][built.stars[u] >= 0]].all()
