@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from solver import FormatError
+from solver.io import PLY_TYPES, parse_ply_header
 
 log = logging.getLogger(__name__)
 
@@ -204,48 +205,11 @@ def _finish(
 
 
 # ------------------------------------------------------------------------ PLY
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}  # fmt: skip
-
-
 def _read_ply(path: Path, head: bytes, max_points: int, rng: np.random.Generator) -> PointData:
-    end = head.find(b"end_header")
-    if end < 0:
+    if head.find(b"end_header") < 0:
         raise FormatError(path, "PLY header has no 'end_header' (within 64 KiB)")
-    nl = head.find(b"\n", end)
-    body = nl + 1 if nl >= 0 else len(head)
-    try:
-        lines = head[:end].decode("ascii").splitlines()
-    except UnicodeDecodeError:
-        raise FormatError(path, "PLY header is not ASCII") from None
-    fmt = ""
-    elements: list[tuple[str, int, list[tuple[str, str, bool]]]] = []
-    for lineno, line in enumerate(lines, 1):
-        t = line.split()
-        if not t:
-            continue
-        if t[0] == "format" and len(t) >= 2:
-            fmt = t[1]
-        elif t[0] == "element":
-            try:
-                elements.append((t[1], int(t[2]), []))
-            except (IndexError, ValueError):
-                raise FormatError(path, f"header line {lineno}: bad element {line!r}") from None
-        elif t[0] == "property":
-            if not elements:
-                raise FormatError(path, f"header line {lineno}: property before any element")
-            if len(t) == 5 and t[1] == "list":
-                elements[-1][2].append((t[4], t[3], True))
-            elif len(t) == 3 and t[1] in _PLY_TYPES:
-                elements[-1][2].append((t[2], t[1], False))
-            else:
-                raise FormatError(path, f"header line {lineno}: bad property {line!r}")
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise FormatError(path, f"unknown PLY format {fmt!r}")
+    fmt, els, _, body = parse_ply_header(path, head)
+    elements = [(e.name, e.count, [(n, t, lst is not None) for n, t, lst in e.props]) for e in els]
     names = [e[0] for e in elements]
     if "vertex" not in names:
         raise FormatError(path, "PLY has no 'vertex' element")
@@ -264,7 +228,7 @@ def _read_ply(path: Path, head: bytes, max_points: int, rng: np.random.Generator
         cols = _read_text_rows(path, body, n, [pn for pn, _, _ in props], None, p_keep, rng)
         return _finish(path, cols, "ply", n)
     bo = "<" if fmt == "binary_little_endian" else ">"
-    dt = np.dtype([(pn, bo + _PLY_TYPES[pt]) for pn, pt, _ in props])
+    dt = np.dtype([(pn, bo + PLY_TYPES[pt]) for pn, pt, _ in props])
     need = body + dt.itemsize * n
     if os.path.getsize(path) < need:
         raise FormatError(path, f"the file ends too early: {n} vertices announced")

@@ -447,7 +447,7 @@ def _write_ply(mesh: CMesh, fh: IO[bytes], binary: bool) -> None:
         )
 
 
-_PLY_TYPES = {
+PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
     "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
     "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
@@ -455,14 +455,24 @@ _PLY_TYPES = {
 }  # fmt: skip
 
 
-class _Element:
+class PlyElement:
+    """One ``element`` of a PLY header: name, row count and properties.
+
+    ``props`` holds ``(name, type, list_count_type)``; the last is None for a scalar.
+    """
+
     def __init__(self, name: str, count: int) -> None:
         self.name = name
         self.count = count
-        self.props: list[tuple[str, str, str | None]] = []  # (name, type, list count type)
+        self.props: list[tuple[str, str, str | None]] = []
 
 
-def _parse_ply_header(path: Path, data: bytes) -> tuple[str, list[_Element], dict[str, str], int]:
+def parse_ply_header(path: Path, data: bytes) -> tuple[str, list[PlyElement], dict[str, str], int]:
+    """Parse the header at the start of ``data`` (the whole file or its first bytes).
+
+    Returns ``(format, elements, fabkit_comments, body_offset)``; shared by the mesh
+    reader here and the point-cloud reader of ``scans``.
+    """
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise FormatError(path, "not a PLY file (missing 'ply' magic or 'end_header')")
@@ -473,7 +483,7 @@ def _parse_ply_header(path: Path, data: bytes) -> tuple[str, list[_Element], dic
     except UnicodeDecodeError:
         raise FormatError(path, "PLY header is not ASCII") from None
     fmt = ""
-    elements: list[_Element] = []
+    elements: list[PlyElement] = []
     comments: dict[str, str] = {}
     for lineno, line in enumerate(lines, 1):
         t = line.split()
@@ -491,15 +501,15 @@ def _parse_ply_header(path: Path, data: bytes) -> tuple[str, list[_Element], dic
                     comments[k] = v
         elif t[0] == "element":
             try:
-                elements.append(_Element(t[1], int(t[2])))
+                elements.append(PlyElement(t[1], int(t[2])))
             except (IndexError, ValueError):
                 raise FormatError(path, f"header line {lineno}: bad element {line!r}") from None
         elif t[0] == "property":
             if not elements:
                 raise FormatError(path, f"header line {lineno}: property before any element")
-            if len(t) == 5 and t[1] == "list" and t[2] in _PLY_TYPES and t[3] in _PLY_TYPES:
+            if len(t) == 5 and t[1] == "list" and t[2] in PLY_TYPES and t[3] in PLY_TYPES:
                 elements[-1].props.append((t[4], t[3], t[2]))
-            elif len(t) == 3 and t[1] in _PLY_TYPES:
+            elif len(t) == 3 and t[1] in PLY_TYPES:
                 elements[-1].props.append((t[2], t[1], None))
             else:
                 raise FormatError(path, f"header line {lineno}: bad property {line!r}")
@@ -509,7 +519,7 @@ def _parse_ply_header(path: Path, data: bytes) -> tuple[str, list[_Element], dic
 
 
 def _read_ply(path: Path, data: bytes) -> CMesh:
-    fmt, elements, comments, body = _parse_ply_header(path, data)
+    fmt, elements, comments, body = parse_ply_header(path, data)
     tables: dict[str, dict[str, Any]] = {}
     if fmt == "ascii":
         tokens = data[body:].split()
@@ -542,7 +552,7 @@ def _read_ply(path: Path, data: bytes) -> CMesh:
         pos = body
         for el in elements:
             if all(lst is None for _, _, lst in el.props):
-                dt = np.dtype([(n, bo + _PLY_TYPES[t]) for n, t, _ in el.props])
+                dt = np.dtype([(n, bo + PLY_TYPES[t]) for n, t, _ in el.props])
                 need = dt.itemsize * el.count
                 if pos + need > len(data):
                     raise FormatError(path, f"element {el.name!r}: the file ends too early")
@@ -555,14 +565,14 @@ def _read_ply(path: Path, data: bytes) -> CMesh:
                 for name, typ, lst in el.props:
                     try:
                         if lst is None:
-                            size = np.dtype(_PLY_TYPES[typ]).itemsize
+                            size = np.dtype(PLY_TYPES[typ]).itemsize
                             (val,) = struct.unpack_from(bo + _struct(typ), data, pos)
                             cols[name].append(float(val))
                             pos += size
                         else:
                             (c,) = struct.unpack_from(bo + _struct(lst), data, pos)
-                            pos += np.dtype(_PLY_TYPES[lst]).itemsize
-                            size = np.dtype(_PLY_TYPES[typ]).itemsize
+                            pos += np.dtype(PLY_TYPES[lst]).itemsize
+                            size = np.dtype(PLY_TYPES[typ]).itemsize
                             vals = struct.unpack_from(bo + _struct(typ) * c, data, pos)
                             pos += size * c
                             cols[name].append([int(v) for v in vals])
@@ -576,7 +586,7 @@ def _read_ply(path: Path, data: bytes) -> CMesh:
 
 def _struct(typ: str) -> str:
     return {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I", "f4": "f", "f8": "d"}[
-        _PLY_TYPES[typ]
+        PLY_TYPES[typ]
     ]
 
 
