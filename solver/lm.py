@@ -34,11 +34,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from .energies import CAngle, CLen, CNorm, Context, Pos, Residual, Schedule, Term, weight_at
 from .errors import MeshError, SolverError
 from .geometry import estimate_normals, normalize
 from .mesh import CMesh
+from .pardiso import PardisoCholesky, pardiso_available
 from .progress import progress
 from .variables import Variables
 
@@ -312,18 +314,25 @@ class LinearSolver:
     def __init__(
         self,
         ne: NormalEquations,
-        method: str = "qdldl",
+        method: str = "auto",
         reuse: bool = False,
         max_cg: int = 20,
     ) -> None:
-        if method not in ("qdldl", "splu"):
-            raise SolverError(f"`linear_solver` must be 'qdldl' or 'splu', got {method!r}")
+        if method == "auto":
+            method = "pardiso" if pardiso_available() else "qdldl"
+        if method not in ("pardiso", "qdldl", "splu"):
+            raise SolverError(
+                f"`linear_solver` must be 'auto', 'pardiso', 'qdldl' or 'splu', got {method!r}"
+            )
+        if method == "pardiso" and not pardiso_available():
+            raise SolverError("`linear_solver='pardiso'` needs the package pypardiso (Intel MKL)")
         self.ne = ne
         self.method = method
-        self.reuse = reuse and method == "qdldl"
+        self.reuse = reuse and method in ("qdldl", "pardiso")
         self.max_cg = max_cg
         self.refine = 2
         self._qd: Any = None
+        self._pd: PardisoCholesky | None = None
         self._direct: Callable[[FloatArray], FloatArray] | None = None
         self.factorisations = 0
         self.cg_iterations = 0
@@ -365,21 +374,58 @@ class LinearSolver:
             self.cg_iterations += 1
         return x if float(np.linalg.norm(r)) <= rtol * bn else None
 
+    def _refined(
+        self,
+        A: sp.csc_matrix,
+        d: FloatArray,
+        b: FloatArray,
+        direct: Callable[[FloatArray], FloatArray],
+    ) -> FloatArray:
+        """``direct(b)`` with iterative refinement against the upper triangle ``A``.
+
+        With little damping the systems are nearly singular (rigid motions, the
+        C-mesh family's soft modes) and the factorisation loses digits.
+        """
+        h = direct(b)
+        AT = A.T
+        dvec = d[self.ne.diag]
+        bn = float(np.linalg.norm(b))
+        for _ in range(self.refine):
+            res = b - (A @ h + AT @ h - dvec * h)
+            if not float(np.linalg.norm(res)) > 1e-14 * bn:
+                break
+            h = h + direct(res)
+        return h
+
     def resolve(self, b: FloatArray) -> FloatArray | None:
         """Solve with the last factorisation (no refinement); None if there is none."""
         return None if self._direct is None else self._direct(b)
 
-    def solve(self, data: FloatArray, mu: float, b: FloatArray, rtol: float = 1e-2) -> FloatArray:
+    def solve(
+        self,
+        data: FloatArray,
+        mu: float,
+        b: FloatArray,
+        rtol: float = 1e-2,
+    ) -> FloatArray:
         d = data.copy()
         d[self.ne.diag] += mu
         A = self.ne.matrix(d)
+        if self.reuse and self._direct is not None:
+            h = self._pcg(A, d[self.ne.diag], b, rtol)
+            if h is not None and np.all(np.isfinite(h)):
+                return h
+        if self.method == "pardiso":
+            if self._pd is None:
+                self._pd = PardisoCholesky(self.ne.indptr, self.ne.indices)
+            self.factorisations += 1
+            pd = self._pd
+            pd.factor(d)
+            self._direct = pd.solve
+            return self._refined(A, d, b, pd.solve)
         if self.method == "qdldl":
             import qdldl
 
-            if self.reuse and self._direct is not None:
-                h = self._pcg(A, d[self.ne.diag], b, rtol)
-                if h is not None and np.all(np.isfinite(h)):
-                    return h
             self.factorisations += 1
             if self._qd is None:
                 self._qd = qdldl.Solver(A, upper=True)
@@ -391,18 +437,7 @@ class LinearSolver:
                 return np.asarray(qd.solve(v), dtype=np.float64)
 
             self._direct = direct
-            h = direct(b)
-            # iterative refinement: with little damping the systems are nearly singular
-            # (rigid motions, the C-mesh family's soft modes) and LDL^T loses digits
-            AT = A.T
-            dvec = d[self.ne.diag]
-            bn = float(np.linalg.norm(b))
-            for _ in range(self.refine):
-                res = b - (A @ h + AT @ h - dvec * h)
-                if not float(np.linalg.norm(res)) > 1e-14 * bn:
-                    break
-                h = h + direct(res)
-            return h
+            return self._refined(A, d, b, direct)
         from scipy.sparse.linalg import splu
 
         self.factorisations += 1
@@ -561,7 +596,7 @@ def solve(
     gtol: float = 1e-16,
     mu0: float = 1e-10,
     callback: Callback | None = None,
-    linear_solver: str = "qdldl",
+    linear_solver: str = "auto",
     reuse_factor: bool = False,
     accel: bool = True,
     chord: int = 3,
@@ -593,7 +628,9 @@ def solve(
     callback : callable, optional
         Called with an intermediate :class:`SolveResult` after every iteration;
         raising ``StopIteration`` stops with status -1.
-    linear_solver : "qdldl" or "splu"
+    linear_solver : "auto", "pardiso", "qdldl" or "splu"
+        "auto" (default): Intel MKL PARDISO (supernodal, multithreaded) when
+        pypardiso is installed, else qdldl (portable, single-threaded).
     reuse_factor : bool
         Precondition CG with the previous factorisation and refactor only when
         CG stalls (qdldl only). Off by default: the inexact steps cost more LM
@@ -633,22 +670,33 @@ def solve(
         edge_classes=edge_classes,
         fixed_vertices=fixed_vertices,
     )
-    return _lm(
-        prob,
-        max_iter,
-        ctol,
-        ftol,
-        xtol,
-        gtol,
-        mu0,
-        callback,
-        linear_solver,
-        reuse_factor,
-        accel,
-        chord,
-        mu_res,
-        t0,
-    )
+    # numpy's OpenBLAS threads spin-wait between the tiny vector operations of LM and
+    # compete with PARDISO's OpenMP threads for the cores: one OpenBLAS thread is
+    # 1.6-2.5x faster end to end (5k vertices, 2 cores; docs/solver.md)
+    with threadpool_limits(limits=_openblas_single()):
+        return _lm(
+            prob,
+            max_iter,
+            ctol,
+            ftol,
+            xtol,
+            gtol,
+            mu0,
+            callback,
+            linear_solver,
+            reuse_factor,
+            accel,
+            chord,
+            mu_res,
+            t0,
+        )
+
+
+def _openblas_single() -> dict[str, int]:
+    """threadpoolctl limits: one thread for each loaded OpenBLAS (numpy, scipy); MKL untouched."""
+    return {
+        str(p["prefix"]): 1 for p in threadpool_info() if p.get("internal_api") == "openblas"
+    }
 
 
 def _accelerated(

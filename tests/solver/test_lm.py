@@ -112,9 +112,42 @@ def test_solvers_agree_and_are_deterministic() -> None:
     a = solver.solve(m)
     b = solver.solve(m)
     c = solver.solve(m, linear_solver="splu")
+    d = solver.solve(m, linear_solver="qdldl")
     np.testing.assert_array_equal(a.x, b.x)
-    assert c.status == 1
+    assert c.status == 1 and d.status == 1
     np.testing.assert_allclose(a.x, c.x, atol=1e-8)
+    np.testing.assert_allclose(a.x, d.x, atol=1e-8)
+
+
+def test_unknown_linear_solver_is_refused() -> None:
+    with pytest.raises(SolverError, match="linear_solver"):
+        solver.solve(solver.demo_mesh(4, 4), linear_solver="cholmod")
+
+
+def test_openblas_is_single_threaded_during_the_solve_only() -> None:
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    seen: list[int] = []
+
+    def cb(r: solver.SolveResult) -> None:
+        seen.extend(
+            p["num_threads"]
+            for p in threadpoolctl.threadpool_info()
+            if p["internal_api"] == "openblas"
+        )
+
+    before = [
+        p["num_threads"]
+        for p in threadpoolctl.threadpool_info()
+        if p["internal_api"] == "openblas"
+    ]
+    solver.solve(_perturb(solver.demo_mesh(5, 5), 2), callback=cb)
+    after = [
+        p["num_threads"]
+        for p in threadpoolctl.threadpool_info()
+        if p["internal_api"] == "openblas"
+    ]
+    assert seen and set(seen) == {1}
+    assert after == before
 
 
 def test_callback_stops_cleanly() -> None:

@@ -1,0 +1,195 @@
+"""Sparse Cholesky by Intel MKL PARDISO, for the fixed pattern of the LM normal equations.
+
+PARDISO is a supernodal solver: it factors the dense blocks of the Cholesky
+factor with BLAS-3 kernels on all cores, where ``qdldl`` (the portable
+fallback) works one column at a time. On the benchmark matrices of
+``benchmarks/solver.py`` its numeric factorisation is 5-6x faster than
+qdldl's at 20k vertices (docs/solver.md, "Linear solvers").
+
+The library is found through ``pypardiso`` (which ships with the ``mkl``
+wheel and knows where pip, conda and Windows put ``mkl_rt``); the calls are
+our own, so that the three phases stay separate:
+
+* phase 11 (ordering by METIS nested dissection, symbolic factorisation) once
+  per pattern,
+* phase 22 (numeric factorisation) once per LM system,
+* phase 33 (solve) for every right-hand side (steps, chord steps, geodesic
+  acceleration, iterative refinement).
+
+The matrix is symmetric positive definite (``J^T J + mu I``, ``mtype = 2``);
+a factorisation that meets a non-positive pivot raises ``ArithmeticError``,
+which LM answers by raising the damping.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import logging
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+_SPD = 2  # PARDISO mtype: real symmetric positive definite
+_ERRORS = {
+    -1: "input inconsistent",
+    -2: "not enough memory",
+    -3: "reordering problem",
+    -4: "zero pivot (matrix not positive definite)",
+    -5: "unclassified (internal) error",
+    -6: "reordering failed",
+    -7: "diagonal matrix is singular",
+    -8: "32-bit integer overflow problem",
+    -9: "not enough memory for the out-of-core solver",
+    -10: "error opening out-of-core files",
+    -11: "read/write error with out-of-core files",
+}
+
+
+@functools.cache
+def _library() -> Any:
+    """``mkl_rt`` as located by pypardiso, or None when it is not installed or fails to load."""
+    try:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            from pypardiso import PyPardisoSolver
+
+            lib = PyPardisoSolver().libmkl
+    except (ImportError, OSError) as exc:
+        log.debug("PARDISO unavailable: %s", exc)
+        return None
+    fn = lib.pardiso
+    i32 = ctypes.POINTER(ctypes.c_int32)
+    fn.argtypes = [
+        ctypes.POINTER(ctypes.c_int64),  # pt: 64 internal pointers
+        i32,  # maxfct
+        i32,  # mnum
+        i32,  # mtype
+        i32,  # phase
+        i32,  # n
+        ctypes.c_void_p,  # a
+        i32,  # ia
+        i32,  # ja
+        i32,  # perm
+        i32,  # nrhs
+        i32,  # iparm
+        i32,  # msglvl
+        ctypes.c_void_p,  # b
+        ctypes.c_void_p,  # x
+        i32,  # error
+    ]
+    fn.restype = None
+    return fn
+
+
+def pardiso_available() -> bool:
+    """True if Intel MKL PARDISO can be loaded (package ``pypardiso``)."""
+    return _library() is not None
+
+
+class PardisoCholesky:
+    """``L L^T`` of symmetric positive definite matrices with one fixed sparsity pattern.
+
+    Parameters
+    ----------
+    indptr, indices : the pattern of the upper triangle in CSC form (as
+        :class:`solver.lm.NormalEquations` stores it; the diagonal present).
+    """
+
+    def __init__(self, indptr: NDArray[Any], indices: NDArray[Any]) -> None:
+        fn = _library()
+        if fn is None:
+            raise ImportError("PARDISO needs the package pypardiso (Intel MKL)")
+        self._fn = fn
+        n = len(indptr) - 1
+        self.n = n
+        # PARDISO wants the upper triangle row by row: CSC(upper)'s entry k is (row, col)
+        # with row <= col; order them by (row, col) once, then permute values per call
+        cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+        rows = np.asarray(indices, dtype=np.int64)
+        self._order = np.lexsort((cols, rows))
+        self._ia = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum(np.bincount(rows, minlength=n), out=self._ia[1:])
+        self._ja = cols[self._order].astype(np.int32)
+        self._a = np.zeros(len(self._ja))
+        self._pt = np.zeros(64, dtype=np.int64)
+        self._iparm = np.zeros(64, dtype=np.int32)
+        self._iparm[0] = 1  # no solver defaults: the values below
+        self._iparm[1] = 2  # fill-in reducing ordering: METIS nested dissection
+        self._iparm[7] = 0  # iterative refinement: done by the caller against the exact matrix
+        self._iparm[9] = 13  # pivot perturbation 1e-13 (not used for SPD)
+        self._iparm[17] = -1  # report nnz(L) in iparm[17]
+        self._iparm[34] = 1  # zero-based ia/ja
+        self._perm = np.zeros(n, dtype=np.int32)
+        self._analysed = False
+        self._factored = False
+
+    def _call(self, phase: int, b: FloatArray | None = None) -> FloatArray | None:
+        err = ctypes.c_int32(0)
+        one = ctypes.c_int32(1)
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        x = None
+        if b is not None:
+            b = np.ascontiguousarray(b, dtype=np.float64)
+            x = np.zeros_like(b)
+        self._fn(
+            self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+            ctypes.byref(one),
+            ctypes.byref(one),
+            ctypes.byref(ctypes.c_int32(_SPD)),
+            ctypes.byref(ctypes.c_int32(phase)),
+            ctypes.byref(ctypes.c_int32(self.n)),
+            self._a.ctypes.data,
+            self._ia.ctypes.data_as(i32),
+            self._ja.ctypes.data_as(i32),
+            self._perm.ctypes.data_as(i32),
+            ctypes.byref(one),
+            self._iparm.ctypes.data_as(i32),
+            ctypes.byref(ctypes.c_int32(0)),
+            None if b is None else b.ctypes.data,
+            None if x is None else x.ctypes.data,
+            ctypes.byref(err),
+        )
+        if err.value != 0:
+            msg = f"PARDISO phase {phase}: error {err.value} ({_ERRORS.get(err.value, 'unknown')})"
+            raise ArithmeticError(msg)
+        return x
+
+    @property
+    def nnz_factor(self) -> int:
+        """Nonzeros of the factor L (after the analysis)."""
+        return int(self._iparm[17])
+
+    def factor(self, data: FloatArray) -> None:
+        """Numeric factorisation of the matrix with CSC(upper) values ``data``."""
+        np.take(data, self._order, out=self._a)
+        if not self._analysed:
+            self._call(11)
+            self._analysed = True
+            log.debug("PARDISO analysis: n = %d, nnz(L) = %d", self.n, self.nnz_factor)
+        self._factored = False
+        self._call(22)
+        self._factored = True
+
+    def solve(self, b: FloatArray) -> FloatArray:
+        """Solve with the last factorisation."""
+        if not self._factored:
+            raise ArithmeticError("PARDISO: no valid factorisation")
+        x = self._call(33, b)
+        assert x is not None
+        return x
+
+    def __del__(self) -> None:
+        if getattr(self, "_analysed", False):
+            try:
+                self._call(-1)  # release PARDISO's memory
+            except Exception:  # noqa: BLE001 - interpreter shutdown: nothing left to do
+                pass
