@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from .asbuilt import found_submesh, star_sphericity
 from .errors import RegistrationError, ScanError
 from .load import MAX_POINTS, PointData, load_points
 from .model import Surface, grid_walls, mean_edge_length, mesh_normals, strip_width, wall_triangles
-from .nodes import NodeFit, recover_nodes
+from .nodes import NodeFit, recover_nodes, refine_heights
 from .register import Registration, register
 from .units import UNIT_TO_MM, UnitsChoice, choose_units, robust_size
 
@@ -229,6 +229,7 @@ def analyze(
     seeds: int = 3,
     radius: float = 0.3,
     threads: int | None = 1,
+    joint_heights: bool = True,
 ) -> ScanReport:
     """Analyse a scan of a built model against its design (§6.2).
 
@@ -247,6 +248,8 @@ def analyze(
     seeds : number of RANSAC runs.
     radius : scan points within ``radius * l`` of a hinge are used for it.
     threads : Open3D threads (1 makes RANSAC reproducible; None leaves Open3D's default).
+    joint_heights : refine the node heights jointly from the whole walls
+        (:func:`scans.nodes.refine_heights`; ``surface="walls"`` only).
 
     Raises
     ------
@@ -307,21 +310,28 @@ def analyze(
         )
     T = reg.transform
     Pd = P @ T[:3, :3].T + T[:3, 3]
+    P_all = P_all @ T[:3, :3].T + T[:3, 3]
     fit = recover_nodes(
         mesh,
         N,
-        P_all @ T[:3, :3].T + T[:3, 3],
+        P_all,
         delta=delta,
         length=l,
         surface=surface,
         radius=radius,
     )
-    del P_all
     low = fit.found & (fit.confidence < min_confidence)
     found = fit.found & ~low
     reasons = list(fit.reason)
     for v in np.flatnonzero(low):
         reasons[v] = f"low confidence {fit.confidence[v]:.2f} < {min_confidence}"
+    if surface == "walls" and joint_heights:
+        # heights from the whole walls between confidently found nodes, jointly
+        refined, _ = refine_heights(
+            mesh, P_all, fit.positions, fit.directions, found, delta=delta, length=l
+        )
+        fit = replace(fit, positions=np.where(found[:, None], refined, fit.positions))
+    del P_all
     if found.sum() < 3:
         raise ScanError(
             f"{scan_name}: only {int(found.sum())} of {mesh.n_vertices} nodes could be recovered"
@@ -391,6 +401,7 @@ def analyze(
         length=l,
         seed=seed,
         min_confidence=min_confidence,
+        heights="joint" if surface == "walls" and joint_heights else "local",
     )
     return ScanReport(
         report, mesh, as_built, fit, node_table, edge_table, dist, Pd, colors, sph_rel
@@ -419,6 +430,7 @@ def _build_report(
     length: float,
     seed: int,
     min_confidence: float,
+    heights: str,
 ) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
     found = fit.found
     ref = design_ref.vertices
@@ -485,6 +497,7 @@ def _build_report(
             "total": int(mesh.n_vertices),
             "missing": [{"node": int(v), "reason": fit.reason[v]} for v in np.flatnonzero(~found)],
             "min_confidence": min_confidence,
+            "heights": heights,
             "confidence": {
                 "mean": float(fit.confidence[found].mean()),
                 "min": float(fit.confidence[found].min()),

@@ -1,0 +1,96 @@
+"""Joint node heights from whole walls (scans.nodes.refine_heights)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import solver
+from scans.model import strip_width
+from scans.nodes import _band_nll, refine_heights
+from scans.simulate import simulate
+
+L = 20.0  # the demo model's edge length, mm
+
+
+@pytest.fixture(scope="module")
+def sim():
+    # scan in the design frame (no motion), mm, with the acceptance noise, outliers and holes
+    return simulate(solver.demo_mesh(), seed=31, units="mm", motion=False)
+
+
+def _heights(sim, pos):
+    N = sim.as_built.normals
+    N = N / np.linalg.norm(N, axis=1, keepdims=True)
+    return np.einsum("ij,ij->i", pos - sim.as_built.vertices, N), N
+
+
+def test_band_nll_derivatives_match_finite_differences():
+    x = np.linspace(-1.6, 1.6, 41)
+    sig = np.full_like(x, 0.05)
+    f, d1, d2 = _band_nll(x, 1.0, sig, 0.01, 3.0)
+    h = 1e-5
+    fp, d1p, _ = _band_nll(x + h, 1.0, sig, 0.01, 3.0)
+    fm, d1m, _ = _band_nll(x - h, 1.0, sig, 0.01, 3.0)
+    np.testing.assert_allclose(d1, (fp - fm) / (2 * h), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(d2, (d1p - d1m) / (2 * h), rtol=1e-4, atol=1e-3)
+    # inside the band the likelihood is flat: uniform, 1 / (2 delta) up to the clutter
+    assert f[20] == pytest.approx(-np.log(0.99 / 2 + 0.01 / 3), rel=1e-9)
+
+
+def test_perturbed_heights_are_recovered_from_whole_walls(sim):
+    m = solver.demo_mesh()
+    rng = np.random.default_rng(0)
+    V = sim.as_built.vertices
+    _, N = _heights(sim, V)
+    start = V + 0.003 * L * rng.standard_normal(len(V))[:, None] * N
+    found = np.ones(len(V), dtype=bool)
+    out, dh = refine_heights(m, sim.points, start, N, found, delta=strip_width(m) / 2, length=L)
+    h0, _ = _heights(sim, start)
+    h1, _ = _heights(sim, out)
+    rms0 = float(np.sqrt(np.mean(h0**2))) / L
+    rms1 = float(np.sqrt(np.mean(h1**2))) / L
+    assert rms0 > 0.0028
+    # the information bound for 200 000 points and noise 0.0025 l is about 0.0013 l
+    assert rms1 < 0.0017, rms1
+    # only the heights move: the hinge lines are kept
+    move = out - start
+    np.testing.assert_allclose(move, dh[:, None] * N, atol=1e-9)
+
+
+def test_missing_nodes_stay_missing_and_poorly_connected_nodes_keep_their_height(sim):
+    m = solver.demo_mesh()
+    V = sim.as_built.vertices
+    _, N = _heights(sim, V)
+    nb = [set() for _ in range(m.n_vertices)]
+    for a, b in m.edges:
+        nb[a].add(b)
+        nb[b].add(a)
+    v = 125  # an interior node
+    missing = [v, *sorted(nb[v])[:2]]
+    found = np.ones(len(V), dtype=bool)
+    found[missing] = False
+    pos = V.copy()
+    pos[missing] = np.nan
+    out, dh = refine_heights(m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L)
+    assert np.isnan(out[missing]).all() and (dh[missing] == 0).all()
+    # a node with two of its walls towards missing nodes is not refined (max_missing=1)
+    fixed = [w for w in range(len(V)) if found[w] and len(nb[w] & set(missing)) >= 2]
+    assert fixed
+    np.testing.assert_array_equal(out[fixed], V[fixed])
+    assert np.isfinite(out[found]).all()
+
+
+def test_a_hole_at_a_node_does_not_pull_its_height(sim):
+    m = solver.demo_mesh()
+    V = sim.as_built.vertices
+    _, N = _heights(sim, V)
+    v = 110
+    P = sim.points
+    P = P[np.linalg.norm(P - V[v], axis=1) > 0.25 * L]
+    found = np.ones(len(V), dtype=bool)
+    start = V + 0.002 * L * N
+    out, _ = refine_heights(m, P, start, N, found, delta=strip_width(m) / 2, length=L)
+    h, _ = _heights(sim, out)
+    # the far parts of its walls still see the band: no pull, and a plausible height
+    assert abs(h[v]) / L < 0.004, h[v] / L
