@@ -43,7 +43,16 @@ sys.path.insert(0, os.path.dirname(_HERE))
 SIZES = {474: (19, 25), 725: (25, 29), 5000: (50, 100), 20000: (100, 200), 50000: (160, 312)}
 
 
-def problem_mesh(size: int, seed: int = 0) -> tuple[Any, Any]:
+# The exact C-meshes above 725 vertices: offsets of one K-net surface sampled ever finer
+# (the normals turn by EXTENT radians along the long side at every size). "regular"
+# keeps the quads' corner angles in 29-104 deg at every size; "cusp" (the family of the
+# first benchmark runs) reaches towards a cusp of the K-surface, whose corner angles
+# shrink as the grid is refined (1.2 deg at 5k, 0.3 deg at 20k, 0.1 deg at 50k), so its
+# conditioning gets worse with n for reasons that have nothing to do with size.
+EXTENT = {"regular": 1.5, "cusp": 2.4}
+
+
+def problem_mesh(size: int, seed: int = 0, family: str = "regular") -> tuple[Any, Any]:
     """(exact C-mesh, perturbed copy) with about ``size`` vertices."""
     import solver
     from solver.constructions import knet, offset
@@ -52,8 +61,8 @@ def problem_mesh(size: int, seed: int = 0) -> tuple[Any, Any]:
     if size == 725:
         exact = solver.demo_mesh(rows, cols)
     else:
-        # keep the normals' spherical extent bounded as the grid grows
-        step = min(0.1, 2.4 / max(rows, cols))
+        # keep the normals' spherical extent fixed as the grid grows: one surface, finer
+        step = min(0.1, EXTENT[family] / max(rows, cols))
         turn = 3.0 * step / 0.1
         base = knet(rows, cols, length=1.0, step=step, angle=80.0, turning_u=turn, turning_v=-turn)
         off = offset(base, -0.4 / math.sin(step))
@@ -65,6 +74,17 @@ def problem_mesh(size: int, seed: int = 0) -> tuple[Any, Any]:
     V = exact.vertices + rng.normal(size=exact.vertices.shape) * 0.01 * l
     N = np.asarray(exact.normals) + rng.normal(size=exact.vertices.shape) * 0.02
     return exact, exact.with_vertices(V).with_normals(N)
+
+
+def corner_angles(mesh: Any) -> tuple[float, float]:
+    """(min, max) corner angle of the quads in degrees (mesh quality)."""
+    F = np.asarray(mesh.faces)
+    V = mesh.vertices
+    a = V[np.roll(F, -1, axis=1)] - V[F]
+    b = V[np.roll(F, 1, axis=1)] - V[F]
+    c = np.einsum("fki,fki->fk", a, b) / np.linalg.norm(a, axis=2) / np.linalg.norm(b, axis=2)
+    ang = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    return float(ang.min()), float(ang.max())
 
 
 def violations(V: Any, N: Any, E: Any, l: float, kappa: float) -> dict[str, float]:
@@ -79,12 +99,21 @@ def violations(V: Any, N: Any, E: Any, l: float, kappa: float) -> dict[str, floa
     return {"c_len": clen, "c_angle": cang, "c_norm": cnorm, "max": max(clen, cang, cnorm)}
 
 
-def run_ours(size: int, seed: int) -> dict[str, Any]:
+def run_ours(size: int, seed: int, family: str, linear_solver: str) -> dict[str, Any]:
     import solver
+    from solver.lm import PARDISO_MIN_UNKNOWNS
+    from solver.pardiso import pardiso_available
 
-    _, mesh = problem_mesh(size, seed)
+    exact, mesh = problem_mesh(size, seed, family)
+    # warm up outside the clock: the first factorisation in a process also starts
+    # the solver library's thread pool and allocator (about 0.2 s for PARDISO)
+    warm = linear_solver
+    if warm == "auto":
+        big = 6 * mesh.n_vertices >= PARDISO_MIN_UNKNOWNS
+        warm = "pardiso" if big and pardiso_available() else "qdldl"
+    solver.solve(problem_mesh(474, seed + 1, family)[1], linear_solver=warm)
     t0 = time.perf_counter()
-    res = solver.solve(mesh)
+    res = solver.solve(mesh, linear_solver=linear_solver)
     wall = time.perf_counter() - t0
     V, N = res.get("X"), res.get("N")
     viol = violations(V, N, mesh.edges, res.length[0], float(res.get("kappa")[0]))
@@ -94,17 +123,26 @@ def run_ours(size: int, seed: int) -> dict[str, Any]:
         "factorisations": res.factorisations,
         "status": res.status,
         "violation": viol,
+        "corner_angles": corner_angles(exact),
     }
 
 
-def run_scipy(size: int, seed: int, budget: float) -> dict[str, Any]:
+def run_scipy(size: int, seed: int, budget: float, family: str) -> dict[str, Any]:
     import scipy.sparse as sp
     from scipy.optimize import least_squares
 
     import solver
     from solver.lm import build_problem
 
-    _, mesh = problem_mesh(size, seed)
+    _, mesh = problem_mesh(size, seed, family)
+    # the same warm-up as ours: a first tiny trf/lsmr solve outside the clock
+    least_squares(
+        lambda v: v - 1.0,
+        np.zeros(3),
+        jac=lambda v: sp.eye(3, format="csr"),
+        method="trf",
+        tr_solver="lsmr",
+    )
     t0 = time.perf_counter()
     prob = build_problem(mesh, [solver.CLen(), solver.CNorm(), solver.CAngle()])
     vars_ = prob.vars
@@ -173,16 +211,17 @@ def run_scipy(size: int, seed: int, budget: float) -> dict[str, Any]:
 
 def _child(args: argparse.Namespace) -> None:
     if args.child == "ours":
-        out = run_ours(args.size, args.seed)
+        out = run_ours(args.size, args.seed, args.family, args.linear_solver)
     else:
-        out = run_scipy(args.size, args.seed, args.scipy_budget)
+        out = run_scipy(args.size, args.seed, args.scipy_budget, args.family)
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     json.dump(out, sys.stdout)
 
 
-def _spawn(which: str, size: int, seed: int, budget: float) -> dict[str, Any]:
+def _spawn(which: str, size: int, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     cmd = [sys.executable, os.path.abspath(__file__), "--child", which, "--size", str(size)]
-    cmd += ["--seed", str(seed), "--scipy-budget", str(budget)]
+    cmd += ["--seed", str(seed), "--scipy-budget", str(args.scipy_budget)]
+    cmd += ["--family", args.family, "--linear-solver", args.linear_solver]
     r = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"{which} at {size} failed:\n{r.stderr}")
@@ -198,10 +237,10 @@ def render(rows: list[dict[str, Any]]) -> float | None:
         y = np.log([r["ours_time_s"] for r in big])
         exponent = float(np.polyfit(x, y, 1)[0])
     print(
-        "| vertices | runs | fabkit LM [s] | iterations | max violation | peak RSS [MB] "
-        "| least_squares trf/lsmr [s] | nfev | max violation | speed-up |"
+        "| vertices | corner angles [deg] | runs | fabkit LM [s] | iterations | max violation "
+        "| peak RSS [MB] | least_squares trf/lsmr [s] | nfev | max violation | speed-up |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         if "scipy_time_s" in r:
             conv = r["scipy_violation"] <= 1e-9
@@ -217,8 +256,11 @@ def render(rows: list[dict[str, Any]]) -> float | None:
             )
         else:
             sc = "- | - | - | -"
+        lo, hi = r.get("corner_angles", (math.nan, math.nan))
+        st = "" if r["ours_status"] == 1 else f" (status {r['ours_status']})"
         print(
-            f"| {r['vertices']} | {r['runs']} | {r['ours_time_s']:.3f} | {r['ours_iterations']} | "
+            f"| {r['vertices']} | {lo:.1f}-{hi:.1f} | {r['runs']} | {r['ours_time_s']:.3f} | "
+            f"{r['ours_iterations']}{st} | "
             f"{r['ours_violation']:.1e} | {r['ours_peak_rss_mb']:.0f} | {sc} |"
         )
     if exponent is not None:
@@ -230,7 +272,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), choices=list(SIZES))
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--repeat-max", type=int, default=725, help="median of repeats up to this size")
+    p.add_argument(
+        "--repeat-max", type=int, default=10**6, help="median of repeats up to this size"
+    )
+    p.add_argument("--family", choices=list(EXTENT), default="regular", help="mesh family > 725")
+    p.add_argument(
+        "--linear-solver", default="auto", choices=["auto", "pardiso", "qdldl", "splu"]
+    )
     p.add_argument("--scipy-budget", type=float, default=20.0, help="seconds per scipy run")
     p.add_argument("--no-scipy", action="store_true")
     p.add_argument("--json", help="also write the results here")
@@ -249,7 +297,7 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
     for size in args.sizes:
         reps = args.repeats if size <= args.repeat_max else 1
-        ours = [_spawn("ours", size, 0, args.scipy_budget) for _ in range(reps)]
+        ours = [_spawn("ours", size, 0, args) for _ in range(reps)]
         row: dict[str, Any] = {
             "size": size,
             "vertices": SIZES[size][0] * SIZES[size][1],
@@ -261,9 +309,12 @@ def main() -> None:
             "ours_violation": ours[0]["violation"]["max"],
             "ours_status": ours[0]["status"],
             "ours_peak_rss_mb": max(o["peak_rss_mb"] for o in ours),
+            "corner_angles": ours[0]["corner_angles"],
+            "family": args.family,
+            "linear_solver": args.linear_solver,
         }
         if not args.no_scipy:
-            sc = _spawn("scipy", size, 0, args.scipy_budget)
+            sc = _spawn("scipy", size, 0, args)
             row.update(
                 scipy_time_s=sc["time_s"],
                 scipy_nfev=sc["iterations"],

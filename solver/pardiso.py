@@ -25,10 +25,16 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import glob
+import importlib.util
 import logging
+import os
+import sys
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
 log = logging.getLogger(__name__)
@@ -52,17 +58,35 @@ _ERRORS = {
 }
 
 
+def _load_mkl() -> Any:
+    """``mkl_rt``: where the ``mkl`` wheel puts it in this environment, else as pypardiso finds it.
+
+    pypardiso's own search globs the whole ``lib`` tree of the environment (about
+    0.6 s, twice, on import); the wheel's place is looked at first.
+    """
+    for path in sorted(glob.glob(os.path.join(sys.prefix, "lib", "libmkl_rt.so*"))):
+        try:
+            return ctypes.CDLL(path)
+        except OSError:
+            continue
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from pypardiso import PyPardisoSolver
+
+        return PyPardisoSolver().libmkl
+
+
 @functools.cache
 def _library() -> Any:
-    """``mkl_rt`` as located by pypardiso, or None when it is not installed or fails to load."""
+    """The ``pardiso`` entry of MKL, or None when MKL is not installed or fails to load."""
     try:
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            from pypardiso import PyPardisoSolver
-
-            lib = PyPardisoSolver().libmkl
+        # pypardiso is the dependency that brings MKL (absent: no PARDISO); importing it
+        # would run its slow library search, so only its presence is checked here
+        if importlib.util.find_spec("pypardiso") is None:
+            raise ImportError("pypardiso is not installed")
+        lib = _load_mkl()
     except (ImportError, OSError) as exc:
         log.debug("PARDISO unavailable: %s", exc)
         return None
@@ -95,6 +119,58 @@ def pardiso_available() -> bool:
     return _library() is not None
 
 
+def compressed_ordering(
+    indptr: NDArray[Any], indices: NDArray[Any], order: Callable[[sp.csr_matrix], IntArray]
+) -> IntArray:
+    """A fill-reducing order of the variables from an order of their supervariables.
+
+    The LM systems have a few unknowns per vertex (position, normal, auxiliary
+    vectors) that share one sparsity pattern, plus a few global scalars coupled
+    to everything. Ordering the graph of supervariables (columns with equal
+    patterns, found by a random hash of their row sets) is several times cheaper
+    than ordering the full graph and gives the same fill; dense supervariables
+    (degree > 10 sqrt(n) and > 64) go last. ``order(C)`` returns a new-to-old
+    permutation of the compressed symmetric pattern ``C``. Returns the
+    new-to-old permutation of all variables. The order only affects speed.
+    """
+    n = len(indptr) - 1
+    # an integer hash of each column's row set in the symmetric pattern (upper part +
+    # lower part - diagonal), exact modulo 2^64 whatever the order of the terms
+    w = np.random.default_rng(12345).integers(1, 2**62, size=n, dtype=np.int64)
+    U = sp.csc_matrix((np.ones(len(indices), dtype=np.int64), indices, indptr), shape=(n, n))
+    with np.errstate(over="ignore"):
+        h = U.T @ w + U @ w - w
+    _, first, group = np.unique(h, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    s = len(first)
+    # members of a supervariable share their pattern: the graph among representatives
+    # is the compressed graph (an edge a < b of it is the entry (a, b) of U)
+    Cu = U[:, first].tocsr()[first]
+    C = (Cu + Cu.T).tocsr()
+    deg = np.diff(C.indptr)
+    dense = deg > max(64.0, 10.0 * np.sqrt(s))
+    keep = np.flatnonzero(~dense)
+    Ck = C[keep][:, keep].tocsr()
+    sub = np.asarray(order(Ck), dtype=np.int64)
+    super_order = np.concatenate([keep[sub], np.flatnonzero(dense)])
+    rank = np.empty(s, dtype=np.int64)
+    rank[super_order] = np.arange(s)
+    return np.argsort(rank[group], kind="stable")
+
+
+def _metis_order(C: sp.csr_matrix) -> IntArray:
+    """New-to-old METIS nested-dissection order of the symmetric pattern C, by PARDISO."""
+    U = sp.triu(C + sp.eye(C.shape[0]), format="csc")
+    U.sort_indices()
+    ch = PardisoCholesky(U.indptr, U.indices, compress=False)
+    ch._iparm[4] = 2  # return the permutation of phase 11
+    ch._a[:] = -1e-3
+    ch._a[ch._ia[:-1]] = 1.0  # each row of the upper CSR starts with its diagonal
+    ch._call(11)
+    ch._analysed = True
+    return ch._perm.astype(np.int64)
+
+
 class PardisoCholesky:
     """``L L^T`` of symmetric positive definite matrices with one fixed sparsity pattern.
 
@@ -104,7 +180,9 @@ class PardisoCholesky:
         :class:`solver.lm.NormalEquations` stores it; the diagonal present).
     """
 
-    def __init__(self, indptr: NDArray[Any], indices: NDArray[Any]) -> None:
+    def __init__(
+        self, indptr: NDArray[Any], indices: NDArray[Any], compress: bool = True
+    ) -> None:
         fn = _library()
         if fn is None:
             raise ImportError("PARDISO needs the package pypardiso (Intel MKL)")
@@ -131,6 +209,22 @@ class PardisoCholesky:
         self._perm = np.zeros(n, dtype=np.int32)
         self._analysed = False
         self._factored = False
+        self._compress = compress and n >= 1000
+
+    def analyse(self) -> None:
+        """Phase 11: fill-reducing order (METIS) and symbolic factorisation."""
+        if self._compress:
+            perm = compressed_ordering(self._ia, self._ja_upper_csc(), _metis_order)
+            self._perm[:] = perm
+            self._iparm[4] = 1  # our permutation
+        self._call(11)
+        self._analysed = True
+        log.debug("PARDISO analysis: n = %d, nnz(L) = %d", self.n, self.nnz_factor)
+
+    def _ja_upper_csc(self) -> NDArray[Any]:
+        # CSR of the upper triangle = CSC of the lower one: same arrays, transposed meaning;
+        # the pattern is symmetric once mirrored, so compressed_ordering may take either
+        return self._ja
 
     def _call(self, phase: int, b: FloatArray | None = None) -> FloatArray | None:
         err = ctypes.c_int32(0)
@@ -172,9 +266,7 @@ class PardisoCholesky:
         """Numeric factorisation of the matrix with CSC(upper) values ``data``."""
         np.take(data, self._order, out=self._a)
         if not self._analysed:
-            self._call(11)
-            self._analysed = True
-            log.debug("PARDISO analysis: n = %d, nnz(L) = %d", self.n, self.nnz_factor)
+            self.analyse()
         self._factored = False
         self._call(22)
         self._factored = True

@@ -50,3 +50,40 @@ def test_indefinite_matrix_raises_arithmetic_error() -> None:
         ch.factor(U.data)
     with pytest.raises(ArithmeticError):
         ch.solve(np.ones(2))
+
+
+def test_compressed_ordering_keeps_supervariables_together_and_dense_last() -> None:
+    from solver.pardiso import _metis_order, compressed_ordering
+
+    # a 30 x 30 grid of "vertices" with 4 unknowns each, plus 2 global unknowns
+    k, b = 30, 4
+    lap1 = sp.diags([-np.ones(k - 1), 2 * np.ones(k), -np.ones(k - 1)], [-1, 0, 1])
+    G = sp.kronsum(lap1, lap1)
+    A = sp.kron(G, np.ones((b, b))).tocsc()
+    m = A.shape[0]
+    rng = np.random.default_rng(3)
+    shuffle = rng.permutation(m)  # supervariables need not be contiguous in the input
+    A = A[shuffle][:, shuffle]
+    g = sp.csc_matrix(np.ones((2, m)))
+    A = sp.bmat([[A, g.T], [g, sp.eye(2)]]).tocsc()
+    U = sp.triu(A).tocsc()
+    U.sort_indices()
+    perm = compressed_ordering(U.indptr, U.indices, _metis_order)
+    n = A.shape[0]
+    assert np.array_equal(np.sort(perm), np.arange(n))
+    assert set(perm[-2:].tolist()) == {n - 2, n - 1}  # the dense globals last
+    vertex_of = np.empty(m, dtype=np.int64)
+    vertex_of[np.argsort(shuffle)] = np.arange(m) // b  # variable -> its grid vertex
+    runs = vertex_of[perm[:-2]].reshape(-1, b)
+    assert np.all(runs == runs[:, :1])  # each vertex's unknowns are consecutive
+
+
+def test_large_pattern_solves_with_the_compressed_order() -> None:
+    A = _spd(2500, 4)
+    U = sp.triu(A).tocsc()
+    U.sort_indices()
+    ch = PardisoCholesky(U.indptr, U.indices)
+    ch.factor(U.data)
+    b = np.random.default_rng(5).normal(size=A.shape[0])
+    x = ch.solve(b)
+    assert np.linalg.norm(A @ x - b) <= 1e-10 * np.linalg.norm(b)
