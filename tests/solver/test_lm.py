@@ -10,6 +10,7 @@ import pytest
 import solver
 from solver.energies import CAngle, CLen, CNorm, Context, Fair, Prox, Residual, Schedule, Term
 from solver.errors import MeshError, SolverError
+from solver.pardiso import pardiso_available
 from solver.proximity import triangulate
 
 
@@ -112,11 +113,15 @@ def test_solvers_agree_and_are_deterministic() -> None:
     a = solver.solve(m)
     b = solver.solve(m)
     c = solver.solve(m, linear_solver="splu")
-    d = solver.solve(m, linear_solver="qdldl")
     np.testing.assert_array_equal(a.x, b.x)
-    assert c.status == 1 and d.status == 1
+    assert c.status == 1
     np.testing.assert_allclose(a.x, c.x, atol=1e-8)
-    np.testing.assert_allclose(a.x, d.x, atol=1e-8)
+    if pardiso_available():
+        d = solver.solve(m, linear_solver="pardiso")
+        e = solver.solve(m, linear_solver="pardiso")
+        assert d.status == 1
+        np.testing.assert_allclose(a.x, d.x, atol=1e-8)
+        np.testing.assert_array_equal(d.x, e.x)
 
 
 def test_unknown_linear_solver_is_refused() -> None:
