@@ -237,6 +237,11 @@ class NormalEquations:
         self.indptr = np.zeros(n + 1, dtype=np.int32)
         np.cumsum(np.bincount(col, minlength=n), out=self.indptr[1:])
         self.diag = inv[:n]
+        # unknowns coupled to a few others (positions, normals, ...), not the global
+        # scalars whose rows touch every residual: their diagonal grows with the mesh
+        degree = np.diff(self.indptr) + np.bincount(self.indices, minlength=n) - 1
+        dense = degree > max(64.0, 10.0 * math.sqrt(n))
+        self.local = ~dense if not dense.all() else np.ones(n, dtype=bool)
         self.targets = inv[n:].astype(np.int64)
         self._buf = np.empty(len(self.targets))
 
@@ -601,7 +606,7 @@ def solve(
     ftol: float = 1e-15,
     xtol: float = 1e-15,
     gtol: float = 1e-16,
-    mu0: float = 1e-10,
+    mu0: float = 1e-6,
     callback: Callback | None = None,
     linear_solver: str = "auto",
     reuse_factor: bool = False,
@@ -631,7 +636,10 @@ def solve(
     ftol, xtol, gtol : float
         Relative cost reduction, relative step and gradient tolerances.
     mu0 : float
-        Initial damping relative to max diag(J^T J).
+        Initial damping relative to the largest diagonal entry of J^T J among
+        the local unknowns (positions, normals, auxiliary vectors), not the
+        global scalars: their diagonal grows with the number of residuals, and
+        a damping scaled by it grew with the mesh (docs/solver.md).
     callback : callable, optional
         Called with an intermediate :class:`SolveResult` after every iteration;
         raising ``StopIteration`` stops with status -1.
@@ -906,7 +914,7 @@ def _lm(
             status = 4
             break
         if mu < 0:
-            mu = mu0 * max(float(data[ne.diag].max(initial=0.0)), 1.0)
+            mu = mu0 * max(float(data[ne.diag][ne.local].max(initial=0.0)), 1.0)
         accepted = False
         step = 0.0
         for _ in range(60):

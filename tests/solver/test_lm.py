@@ -65,6 +65,11 @@ def test_perturbed_cmesh_converges_to_machine_precision(demo725: solver.CMesh) -
     R0 = demo725.metadata["construction"]["radius"]
     assert l == pytest.approx(20.0, rel=0.01)
     assert R == pytest.approx(R0, rel=0.02)
+    # ... closer than the perturbation put it (damped steps do not wander along the
+    # C-mesh family: with 100x less initial damping the mean distance is 0.16 l)
+    moved = np.linalg.norm(out.vertices - demo725.vertices, axis=1).mean()
+    start = np.linalg.norm(m.vertices - demo725.vertices, axis=1).mean()
+    assert moved < start
     assert out.metadata["solve"]["iterations"] == res.nit
     assert set(res.costs) == {"len", "norm", "angle"}
 
@@ -122,6 +127,20 @@ def test_solvers_agree_and_are_deterministic() -> None:
         assert d.status == 1
         np.testing.assert_allclose(a.x, d.x, atol=1e-8)
         np.testing.assert_array_equal(d.x, e.x)
+
+
+def test_damping_scale_ignores_the_global_unknowns() -> None:
+    from solver.lm import NormalEquations, build_problem
+
+    m = solver.demo_mesh(12, 12)
+    prob = build_problem(m, [CLen(), CNorm(), CAngle()])
+    ne = NormalEquations(prob.residuals, prob.vars)
+    glob = np.concatenate(
+        [np.arange(b.start, b.stop) for b in prob.vars.blocks if b.name in ("l", "kappa")]
+    )
+    local = prob.vars.reduced[glob]
+    assert not ne.local[local[local >= 0]].any()
+    assert ne.local.sum() == ne.n - int((local >= 0).sum())
 
 
 def test_unknown_linear_solver_is_refused() -> None:
@@ -228,8 +247,10 @@ def test_flat_fair_solution_is_a_planar_cmesh() -> None:
 def test_collapse_is_detected() -> None:
     init = solver.pipe(12, 10, length=20, radius=75, angle=15, spine="trefoil", spine_length=1500)
     hexm = solver.brickwall(init)
-    res = solver.solve(hexm, [CLen(), CNorm(), CAngle(), Fair(Schedule(0.01, 0.0, 20))])
-    # hex fairness shrinks this mesh to a point, where every constraint vanishes with l -> 0
+    terms = [CLen(), CNorm(), CAngle(), Fair(Schedule(0.01, 0.0, 20))]
+    # with little damping, hex fairness shrinks this mesh to a point, where every
+    # constraint vanishes with l -> 0 (the default damping keeps l = 11.8 here)
+    res = solver.solve(hexm, terms, mu0=1e-8)
     assert res.status == -4 and not res.success
     assert "collapsed" in res.message
 
