@@ -76,6 +76,15 @@ def problem_mesh(size: int, seed: int = 0, family: str = "regular") -> tuple[Any
     return exact, exact.with_vertices(V).with_normals(N)
 
 
+def _distance(V: Any, exact: Any, start: Any) -> dict[str, float]:
+    """Mean distance of the solution (and of the start) from the exact mesh, in units of l."""
+    l = 20.0
+    return {
+        "solution": float(np.linalg.norm(V - exact.vertices, axis=1).mean() / l),
+        "start": float(np.linalg.norm(start.vertices - exact.vertices, axis=1).mean() / l),
+    }
+
+
 def corner_angles(mesh: Any) -> tuple[float, float]:
     """(min, max) corner angle of the quads in degrees (mesh quality)."""
     F = np.asarray(mesh.faces)
@@ -117,7 +126,9 @@ def run_ours(size: int, seed: int, family: str, linear_solver: str) -> dict[str,
     wall = time.perf_counter() - t0
     V, N = res.get("X"), res.get("N")
     viol = violations(V, N, mesh.edges, res.length[0], float(res.get("kappa")[0]))
+    out_mesh = res.mesh
     return {
+        "distance": _distance(out_mesh.vertices, exact, mesh),
         "time_s": wall,
         "iterations": res.nit,
         "factorisations": res.factorisations,
@@ -134,7 +145,7 @@ def run_scipy(size: int, seed: int, budget: float, family: str) -> dict[str, Any
     import solver
     from solver.lm import build_problem
 
-    _, mesh = problem_mesh(size, seed, family)
+    exact, mesh = problem_mesh(size, seed, family)
     # the same warm-up as ours: a first tiny trf/lsmr solve outside the clock
     least_squares(
         lambda v: v - 1.0,
@@ -201,6 +212,7 @@ def run_scipy(size: int, seed: int, budget: float, family: str) -> dict[str, Any
     l = float(vars_.get(x, "l")[0]) * s
     kappa = float(vars_.get(x, "kappa")[0]) / s
     return {
+        "distance": _distance(V, exact, mesh),
         "time_s": wall,
         "iterations": int(out.nfev),
         "status": int(out.status),
@@ -238,9 +250,10 @@ def render(rows: list[dict[str, Any]]) -> float | None:
         exponent = float(np.polyfit(x, y, 1)[0])
     print(
         "| vertices | corner angles [deg] | runs | fabkit LM [s] | iterations | max violation "
-        "| peak RSS [MB] | least_squares trf/lsmr [s] | nfev | max violation | speed-up |"
+        "| distance / l | peak RSS [MB] | least_squares trf/lsmr [s] | nfev | max violation "
+        "| distance / l | speed-up |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         if "scipy_time_s" in r:
             conv = r["scipy_violation"] <= 1e-9
@@ -252,16 +265,23 @@ def render(rows: list[dict[str, Any]]) -> float | None:
                 speed = "n/a (scipy stopped unconverged)"
             sc = (
                 f"{r['scipy_time_s']:.2f}{' (budget)' if r['scipy_budget_hit'] else ''} | "
-                f"{r['scipy_nfev']} | {r['scipy_violation']:.1e} | {speed}"
+                f"{r['scipy_nfev']} | {r['scipy_violation']:.1e} | "
+                f"{r.get('scipy_distance', math.nan):.4f} | {speed}"
             )
         else:
-            sc = "- | - | - | -"
+            sc = "- | - | - | - | -"
         lo, hi = r.get("corner_angles", (math.nan, math.nan))
         st = "" if r["ours_status"] == 1 else f" (status {r['ours_status']})"
         print(
             f"| {r['vertices']} | {lo:.1f}-{hi:.1f} | {r['runs']} | {r['ours_time_s']:.3f} | "
             f"{r['ours_iterations']}{st} | "
-            f"{r['ours_violation']:.1e} | {r['ours_peak_rss_mb']:.0f} | {sc} |"
+            f"{r['ours_violation']:.1e} | {r.get('ours_distance', math.nan):.4f} | "
+            f"{r['ours_peak_rss_mb']:.0f} | {sc} |"
+        )
+    if rows and "start_distance" in rows[0]:
+        print(
+            f"\ndistance / l: mean distance of the result from the exact mesh (the start: "
+            f"{rows[0]['start_distance']:.4f})"
         )
     if exponent is not None:
         print(f"\nscaling exponent of the fabkit LM time (vertices >= 5000): n^{exponent:.2f}")
@@ -276,9 +296,7 @@ def main() -> None:
         "--repeat-max", type=int, default=10**6, help="median of repeats up to this size"
     )
     p.add_argument("--family", choices=list(EXTENT), default="regular", help="mesh family > 725")
-    p.add_argument(
-        "--linear-solver", default="auto", choices=["auto", "pardiso", "qdldl", "splu"]
-    )
+    p.add_argument("--linear-solver", default="auto", choices=["auto", "pardiso", "qdldl", "splu"])
     p.add_argument("--scipy-budget", type=float, default=20.0, help="seconds per scipy run")
     p.add_argument("--no-scipy", action="store_true")
     p.add_argument("--json", help="also write the results here")
@@ -310,6 +328,8 @@ def main() -> None:
             "ours_status": ours[0]["status"],
             "ours_peak_rss_mb": max(o["peak_rss_mb"] for o in ours),
             "corner_angles": ours[0]["corner_angles"],
+            "ours_distance": ours[0]["distance"]["solution"],
+            "start_distance": ours[0]["distance"]["start"],
             "family": args.family,
             "linear_solver": args.linear_solver,
         }
@@ -319,6 +339,7 @@ def main() -> None:
                 scipy_time_s=sc["time_s"],
                 scipy_nfev=sc["iterations"],
                 scipy_violation=sc["violation"]["max"],
+                scipy_distance=sc["distance"]["solution"],
                 scipy_budget_hit=sc["budget_hit"],
                 scipy_peak_rss_mb=sc["peak_rss_mb"],
                 speedup=sc["time_s"] / row["ours_time_s"],

@@ -712,9 +712,7 @@ def solve(
 
 def _openblas_single() -> dict[str, int]:
     """threadpoolctl limits: one thread for each loaded OpenBLAS (numpy, scipy); MKL untouched."""
-    return {
-        str(p["prefix"]): 1 for p in threadpool_info() if p.get("internal_api") == "openblas"
-    }
+    return {str(p["prefix"]): 1 for p in threadpool_info() if p.get("internal_api") == "openblas"}
 
 
 def _accelerated(

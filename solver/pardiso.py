@@ -180,9 +180,7 @@ class PardisoCholesky:
         :class:`solver.lm.NormalEquations` stores it; the diagonal present).
     """
 
-    def __init__(
-        self, indptr: NDArray[Any], indices: NDArray[Any], compress: bool = True
-    ) -> None:
+    def __init__(self, indptr: NDArray[Any], indices: NDArray[Any], compress: bool = True) -> None:
         fn = _library()
         if fn is None:
             raise ImportError("PARDISO needs the package pypardiso (Intel MKL)")

@@ -160,15 +160,11 @@ def test_openblas_is_single_threaded_during_the_solve_only() -> None:
         )
 
     before = [
-        p["num_threads"]
-        for p in threadpoolctl.threadpool_info()
-        if p["internal_api"] == "openblas"
+        p["num_threads"] for p in threadpoolctl.threadpool_info() if p["internal_api"] == "openblas"
     ]
     solver.solve(_perturb(solver.demo_mesh(5, 5), 2), callback=cb)
     after = [
-        p["num_threads"]
-        for p in threadpoolctl.threadpool_info()
-        if p["internal_api"] == "openblas"
+        p["num_threads"] for p in threadpoolctl.threadpool_info() if p["internal_api"] == "openblas"
     ]
     assert seen and set(seen) == {1}
     assert after == before
