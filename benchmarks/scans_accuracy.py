@@ -43,7 +43,7 @@ def design(model: str) -> solver.CMesh:
     return solver.brickwall(q.with_vertices(q.vertices * (14.0 / 20.0)))
 
 
-def run(model: str, seed: int) -> dict[str, Any]:
+def run(model: str, seed: int, joint_heights: bool = True) -> dict[str, Any]:
     from scans import analyze, simulate
     from scans.errors import RegistrationError
 
@@ -53,7 +53,7 @@ def run(model: str, seed: int) -> dict[str, Any]:
     sim = simulate(mesh, seed=seed, units=UNITS[seed % 3], edge_std=es, sphericity_std=ss)
     t0 = time.perf_counter()
     try:
-        rep = analyze(sim.points, mesh, seed=0, units="auto")
+        rep = analyze(sim.points, mesh, seed=0, units="auto", joint_heights=joint_heights)
     except RegistrationError as e:
         return {"model": model, "seed": seed, "failed": str(e)}
     sec = time.perf_counter() - t0
@@ -112,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="20-27", help="e.g. 20-27 or 20,21")
     ap.add_argument("--models", default="quad,hex")
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--local-heights", action="store_true",
+                    help="heights from 0.3 l around each hinge only (no joint fit)")  # fmt: skip
     a = ap.parse_args(argv)
     rows = []
     print(
@@ -122,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     for model in a.models.split(","):
         for seed in _seeds(a.seeds):
-            r = run(model, seed)
+            r = run(model, seed, joint_heights=not a.local_heights)
             rows.append(r)
             print(row_md(r), flush=True)
     ok = [r for r in rows if "failed" not in r]

@@ -411,6 +411,34 @@ class WallBands:
     sigma: FloatArray
 
 
+def _wall_coordinates(
+    points: FloatArray,
+    pi: IntArray,
+    ei: IntArray,
+    Va: FloatArray,
+    e: FloatArray,
+    da: FloatArray,
+    db: FloatArray,
+) -> tuple[FloatArray, ...]:
+    """(s, τ, z, α, β) of points ``pi`` on walls ``ei``: ``R = s e + τ n(s) + z m``."""
+    R = points[pi] - Va[ei]
+    Le = np.linalg.norm(e[ei], axis=1)
+    eh = e[ei] / Le[:, None]
+    s = np.einsum("ij,ij->i", R, eh) / Le
+    # a fixed point in s (n(s) varies slowly along the wall)
+    for _ in range(3):
+        ns = (1 - s)[:, None] * da[ei] + s[:, None] * db[ei]
+        ax = ns - np.einsum("ij,ij->i", ns, eh)[:, None] * eh
+        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        den = np.einsum("ij,ij->i", ns, ax)
+        tau = np.einsum("ij,ij->i", R, ax) / den
+        s = (np.einsum("ij,ij->i", R, eh) - tau * np.einsum("ij,ij->i", ns, eh)) / Le
+    z = np.einsum("ij,ij->i", R - s[:, None] * e[ei] - tau[:, None] * ns, np.cross(eh, ax))
+    alpha = (1 - s) * np.einsum("ij,ij->i", da[ei], ax) / den
+    beta = s * np.einsum("ij,ij->i", db[ei], ax) / den
+    return s, tau, z, alpha, beta, Le
+
+
 def wall_bands(
     points: FloatArray,
     tree: Any,
@@ -423,47 +451,44 @@ def wall_bands(
     gap: float,
     plane_tol: float,
     floor: float,
+    chunk: int = 250_000,
 ) -> WallBands:
     """Assign scan points to the ruled walls ``(1 - s)(a + τ n_a) + s (b + τ n_b)`` (Def. 2.1).
 
     Parameters
     ----------
     Va, Vb, da, db : (m, 3) float64 end nodes and unit hinge directions of the walls.
-    gap : points closer than this (mm) to either end's hinge are left out (walls meet there).
+    gap : points closer than this (mm) to either end's hinge are left out.
     plane_tol : points farther than this (mm) from the wall are left out.
     floor : lower bound of the noise estimate, mm.
+    chunk : candidate (point, wall) pairs handled at once (bounds the memory).
     """
     e = Vb - Va
     L = np.linalg.norm(e, axis=1)
     reach = np.hypot(0.5 * L, 1.5 * delta) + plane_tol
-    near = tree.query_ball_point(0.5 * (Va + Vb), reach)
-    cnt = np.array([len(x) for x in near], dtype=np.int64)
-    ei = np.repeat(np.arange(len(e)), cnt)
-    pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])
-    R = points[pi] - Va[ei]
-    Le = L[ei]
-    eh = e[ei] / Le[:, None]
-    s = np.einsum("ij,ij->i", R, eh) / Le
-    # R = s e + τ n(s) + z m, solved for (s, τ) by a fixed point (n(s) varies slowly)
-    for _ in range(3):
-        ns = (1 - s)[:, None] * da[ei] + s[:, None] * db[ei]
-        ax = ns - np.einsum("ij,ij->i", ns, eh)[:, None] * eh
-        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
-        den = np.einsum("ij,ij->i", ns, ax)
-        tau = np.einsum("ij,ij->i", R, ax) / den
-        s = (np.einsum("ij,ij->i", R, eh) - tau * np.einsum("ij,ij->i", ns, eh)) / Le
-    z = np.einsum("ij,ij->i", R - s[:, None] * e[ei] - tau[:, None] * ns, np.cross(eh, ax))
-    g = gap / Le
-    ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
+    mid = 0.5 * (Va + Vb)
+    counts = np.asarray(tree.query_ball_point(mid, reach, return_length=True), dtype=np.int64)
+    parts: list[tuple[NDArray[Any], ...]] = []
+    start = 0
+    while start < len(e):
+        stop = start + max(1, int(np.searchsorted(np.cumsum(counts[start:]), chunk)))
+        near = tree.query_ball_point(mid[start:stop], reach[start:stop])
+        cnt = np.array([len(x) for x in near], dtype=np.int64)
+        ei = np.repeat(np.arange(start, stop), cnt)
+        pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])
+        s, tau, z, alpha, beta, Le = _wall_coordinates(points, pi, ei, Va, e, da, db)
+        g = gap / Le
+        ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
+        parts.append((pi[ok], ei[ok], s[ok], tau[ok], z[ok], alpha[ok], beta[ok]))
+        start = stop
+    pi, ei, s, tau, z, alpha, beta = (np.concatenate(c) for c in zip(*parts, strict=True))
     # a point near two walls (close to a shared hinge) goes to the nearer one
-    idx = np.flatnonzero(ok)
-    idx = idx[np.lexsort((np.abs(z[idx]), pi[idx]))]
+    idx = np.lexsort((np.abs(z), pi))
     first = np.ones(len(idx), dtype=bool)
     first[1:] = pi[idx][1:] != pi[idx][:-1]
-    idx = np.sort(idx[first])
-    ei, s, tau, z, den, ax = ei[idx], s[idx], tau[idx], z[idx], den[idx], ax[idx]
-    alpha = (1 - s) * np.einsum("ij,ij->i", da[ei], ax) / den
-    beta = s * np.einsum("ij,ij->i", db[ei], ax) / den
+    idx = idx[first]
+    idx = idx[np.lexsort((idx, ei[idx]))]  # grouped by wall
+    ei, s, tau, z, alpha, beta = ei[idx], s[idx], tau[idx], z[idx], alpha[idx], beta[idx]
     # robust noise per wall from the distances to it (the global median when few points)
     mad = 1.4826 * np.abs(z)
     sig_w = np.full(len(e), float(np.median(mad)) if len(mad) else floor)
@@ -557,7 +582,7 @@ def refine_heights(
     plane_tol: float = 0.03,
     rounds: int = 2,
     min_walls: int = 2,
-    max_missing: int = 1,
+    max_missing: int = 0,
 ) -> tuple[FloatArray, FloatArray]:
     """Joint maximum-likelihood node heights from the whole length of every wall (§2.1).
 
@@ -569,9 +594,9 @@ def refine_heights(
     maximum-likelihood fit of all of them at once (:func:`solve_heights`). A node
     thus gets height information from the full length of all its walls; holes
     only remove points, they cannot pull the band. The hinge lines (position
-    across the hinge, direction) are kept. Only nodes whose walls all end at
-    found nodes are refined (a wall towards a missing node has no model); the
-    others keep their heights and serve as fixed ends.
+    across the hinge, direction) are kept. By default only nodes whose walls all
+    end at found nodes are refined (a wall towards a missing node has no model);
+    the others keep their heights and serve as fixed ends.
 
     Parameters
     ----------
@@ -582,6 +607,9 @@ def refine_heights(
     plane_tol : points farther than ``plane_tol * l`` from the wall are not assigned to it.
     rounds : points are re-assigned with the refined nodes this many times.
     min_walls : nodes with fewer walls are not refined.
+    max_missing : nodes with more walls than this towards missing nodes are not
+        refined (1 frees them with their remaining walls: on the hex brick wall it
+        changed sphericity by under 1 %, and one node under a hole got worse).
 
     Returns
     -------

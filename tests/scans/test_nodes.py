@@ -74,8 +74,8 @@ def test_missing_nodes_stay_missing_and_poorly_connected_nodes_keep_their_height
     pos[missing] = np.nan
     out, dh = refine_heights(m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L)
     assert np.isnan(out[missing]).all() and (dh[missing] == 0).all()
-    # a node with two of its walls towards missing nodes is not refined (max_missing=1)
-    fixed = [w for w in range(len(V)) if found[w] and len(nb[w] & set(missing)) >= 2]
+    # a node with a wall towards a missing node is not refined (that wall has no model)
+    fixed = [w for w in range(len(V)) if found[w] and nb[w] & set(missing)]
     assert fixed
     np.testing.assert_array_equal(out[fixed], V[fixed])
     assert np.isfinite(out[found]).all()
