@@ -27,8 +27,8 @@ each wall between two found nodes is the ruled strip of Def. 2.1, and its band
 edges along the *whole* edge, not only within ``radius * l`` of the hinge,
 constrain both end heights; one maximum-likelihood fit over all walls gives
 every node its height (hinge lines and directions are kept from the local fits).
-This takes the node-height noise from about 0.0018 l to 0.0014 l rms on the
-simulated scans of ``docs/scans.md``.
+On the simulated scans of ``docs/scans.md`` this takes the node-height error
+from 0.0016-0.0019 l to 0.0012-0.0017 l rms.
 """
 
 from __future__ import annotations
