@@ -311,6 +311,12 @@ class NormalEquations:
 PARDISO_MIN_UNKNOWNS = 10_000
 
 
+# iterative refinement stops below this relative residual of the damped system; an
+# LM step needs no more (refining to 1e-14 changed no iterate of the benchmark and
+# cost 0.15 s of 0.56 s at 5k vertices, 2 s of 13 s at 50k)
+REFINE_RTOL = 1e-10
+
+
 class LinearSolver:
     """Solves ``(A + mu I) h = b`` for the fixed pattern, reusing analysis and factors.
 
@@ -404,7 +410,7 @@ class LinearSolver:
         bn = float(np.linalg.norm(b))
         for _ in range(self.refine):
             res = b - (A @ h + AT @ h - dvec * h)
-            if not float(np.linalg.norm(res)) > 1e-14 * bn:
+            if not float(np.linalg.norm(res)) > REFINE_RTOL * bn:
                 break
             h = h + direct(res)
         return h
