@@ -655,8 +655,9 @@ def solve(
         else qdldl (portable, single-threaded).
     reuse_factor : bool
         Precondition CG with the previous factorisation and refactor only when
-        CG stalls (qdldl only). Off by default: the inexact steps cost more LM
-        iterations than the factorisations they save (measured at 5k and 20k).
+        CG stalls (qdldl and PARDISO). Off by default: the inexact steps cost
+        more LM iterations than the factorisations they save (measured at 5k,
+        20k and 50k vertices).
     accel : bool
         Geodesic acceleration (Transtrum & Sethna 2012): a second-order step
         correction from one extra residual evaluation and a solve with the
@@ -667,8 +668,9 @@ def solve(
         reduces the cost at least 4-fold (Shamanskii's method). 0 turns them off.
     mu_res : float
         Floor of the damping relative to the residual norm, ``mu >= mu_res |r|``
-        (Fan & Yuan 2005). 1e-3 took 20k vertices in 6 instead of 7 iterations,
-        but slows problems whose minimum has a nonzero residual; off by default.
+        (Fan & Yuan 2005). With the earlier damping rule 1e-3 took 20k vertices
+        in 6 instead of 7 iterations, but it slows problems whose minimum has a
+        nonzero residual; off by default.
 
     Returns
     -------
