@@ -162,13 +162,7 @@ def _metis_order(C: sp.csr_matrix) -> IntArray:
     """New-to-old METIS nested-dissection order of the symmetric pattern C, by PARDISO."""
     U = sp.triu(C + sp.eye(C.shape[0]), format="csc")
     U.sort_indices()
-    ch = PardisoCholesky(U.indptr, U.indices, compress=False)
-    ch._iparm[4] = 2  # return the permutation of phase 11
-    ch._a[:] = -1e-3
-    ch._a[ch._ia[:-1]] = 1.0  # each row of the upper CSR starts with its diagonal
-    ch._call(11)
-    ch._analysed = True
-    return ch._perm.astype(np.int64)
+    return PardisoCholesky(U.indptr, U.indices, compress=False).metis_order()
 
 
 class PardisoCholesky:
@@ -212,17 +206,20 @@ class PardisoCholesky:
     def analyse(self) -> None:
         """Phase 11: fill-reducing order (METIS) and symbolic factorisation."""
         if self._compress:
-            perm = compressed_ordering(self._ia, self._ja_upper_csc(), _metis_order)
-            self._perm[:] = perm
+            # (ia, ja), the upper triangle by rows, read as CSC is the lower triangle:
+            # the same symmetric pattern, which is all compressed_ordering looks at
+            self._perm[:] = compressed_ordering(self._ia, self._ja, _metis_order)
             self._iparm[4] = 1  # our permutation
         self._call(11)
         self._analysed = True
         log.debug("PARDISO analysis: n = %d, nnz(L) = %d", self.n, self.nnz_factor)
 
-    def _ja_upper_csc(self) -> NDArray[Any]:
-        # CSR of the upper triangle = CSC of the lower one: same arrays, transposed meaning;
-        # the pattern is symmetric once mirrored, so compressed_ordering may take either
-        return self._ja
+    def metis_order(self) -> IntArray:
+        """PARDISO's own METIS order of the pattern (new-to-old), from an analysis alone."""
+        self._iparm[4] = 2  # phase 11 returns its permutation in perm
+        self._call(11)  # the symbolic phase does not look at the values
+        self._analysed = True
+        return self._perm.astype(np.int64)
 
     def _call(self, phase: int, b: FloatArray | None = None) -> FloatArray | None:
         err = ctypes.c_int32(0)
