@@ -265,3 +265,28 @@ def test_residual_damping_floor_option() -> None:
     assert res.status == 1 and res.max_violation <= 1e-10
     with pytest.raises(SolverError):
         solver.solve(m, mu_res=-1.0)
+
+
+def test_without_mkl_auto_falls_back_to_qdldl(monkeypatch: pytest.MonkeyPatch) -> None:
+    import solver.lm as lm
+    from solver.constructions import knet, offset
+
+    def no_mkl(*args: object, **kwargs: object) -> None:
+        raise AssertionError("PARDISO used although MKL is 'missing'")
+
+    monkeypatch.setattr(lm, "pardiso_available", lambda: False)
+    monkeypatch.setattr(lm, "PardisoCholesky", no_mkl)
+    # 1800 vertices (above PARDISO_MIN_UNKNOWNS) of a regular offset K-net, as in
+    # benchmarks/solver.py (the demo mesh at this size has quads with 0.01 deg corners)
+    step = 1.5 / 45
+    base = knet(
+        40, 45, length=1.0, step=step, angle=80.0, turning_u=30 * step, turning_v=-30 * step
+    )
+    exact = offset(base, -0.4 / math.sin(step))
+    m = _perturb(exact, 9)
+    assert 6 * m.n_vertices >= lm.PARDISO_MIN_UNKNOWNS
+    res = solver.solve(m)
+    assert res.status == 1
+    assert solver.check(res.mesh, tol=1e-8).is_cmesh
+    with pytest.raises(SolverError, match="pypardiso"):
+        solver.solve(m, linear_solver="pardiso")
