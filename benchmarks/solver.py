@@ -55,7 +55,7 @@ EXTENT = {"regular": 1.5, "cusp": 2.4}
 def problem_mesh(size: int, seed: int = 0, family: str = "regular") -> tuple[Any, Any]:
     """(exact C-mesh, perturbed copy) with about ``size`` vertices."""
     import solver
-    from solver.constructions import knet, offset
+    from solver.constructions import knet, mean_edge_length, offset
 
     rows, cols = SIZES[size]
     if size == 725:
@@ -66,9 +66,7 @@ def problem_mesh(size: int, seed: int = 0, family: str = "regular") -> tuple[Any
         turn = 3.0 * step / 0.1
         base = knet(rows, cols, length=1.0, step=step, angle=80.0, turning_u=turn, turning_v=-turn)
         off = offset(base, -0.4 / math.sin(step))
-        E = off.edges
-        lbar = float(np.linalg.norm(off.vertices[E[:, 1]] - off.vertices[E[:, 0]], axis=1).mean())
-        exact = off.with_vertices(off.vertices * 20.0 / lbar)
+        exact = off.with_vertices(off.vertices * 20.0 / mean_edge_length(off))
     rng = np.random.default_rng(seed)
     l = 20.0
     V = exact.vertices + rng.normal(size=exact.vertices.shape) * 0.01 * l

@@ -61,6 +61,8 @@ import solver
 from solver import CMesh, FabkitError
 from solver.geometry import normalize, plane_normals
 
+from .preview import frame_3d
+
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
@@ -727,8 +729,6 @@ def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
     cmap = matplotlib.colormaps["viridis"]
     D = geo.diagonal
     Vd = D.vertices
-    lo3, hi3 = Vd.min(axis=0), Vd.max(axis=0)
-    c, r = (lo3 + hi3) / 2, float((hi3 - lo3).max()) / 2
     fig = plt.figure(figsize=(12, 5.5))
     titles = (
         f"spherical panels, R = {geo.radius:.1f} {geo.mesh.units}"
@@ -744,12 +744,7 @@ def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
         ax.add_collection3d(
             Poly3DCollection(P, facecolors=col, edgecolors="k", linewidths=0.3, alpha=0.95)
         )
-        ax.set_xlim(c[0] - r, c[0] + r)
-        ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_axis_off()
-        ax.view_init(elev=35, azim=-60)
+        frame_3d(ax, Vd)
         fin = vals[np.isfinite(vals)]
         ax.set_title(f"{title}\nmax kink {fin.max(initial=0):.2f} deg", fontsize=9)
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)

@@ -4,12 +4,25 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from solver import CMesh
 from solver.io import atomic_write
+
+
+def frame_3d(ax: Any, V: NDArray[np.float64]) -> None:
+    """Equal-aspect cube around the points ``V``, no axes, the common view of our pictures."""
+    lo3, hi3 = V.min(axis=0), V.max(axis=0)
+    c, r = (lo3 + hi3) / 2, float((hi3 - lo3).max()) / 2
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_axis_off()
+    ax.view_init(elev=35, azim=-60)
 
 
 def plot_mesh(
@@ -40,14 +53,7 @@ def plot_mesh(
         V[mesh.faces], facecolors=colours, edgecolors="k", linewidths=0.3, alpha=0.95
     )
     ax.add_collection3d(poly)
-    lo3, hi3 = V.min(axis=0), V.max(axis=0)
-    c, r = (lo3 + hi3) / 2, float((hi3 - lo3).max()) / 2
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_axis_off()
-    ax.view_init(elev=35, azim=-60)
+    frame_3d(ax, V)
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, shrink=0.6, label=label)
     if title:

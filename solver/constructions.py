@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshError
-from .geometry import edge_lengths, normalize, vertex_area_vectors
+from .geometry import edge_lengths, faces_along, normalize
 from .mesh import CMesh
 
 FloatArray = NDArray[np.float64]
@@ -151,9 +151,7 @@ def knet_from_normals(
     V = X.reshape(-1, 3)
     normals = N.reshape(-1, 3)
     faces = grid_faces(r, c)
-    # orient faces along the normals
-    if np.sum(vertex_area_vectors(V, faces) * normals) < 0:
-        faces = faces[:, ::-1].copy()
+    faces = faces_along(V, faces, normals)
     return CMesh(V, faces, normals, units=units, kind="quad")
 
 
@@ -425,9 +423,7 @@ def pipe(
     th = theta.ravel()[:, None]
     nrm = np.cos(th) * Uc + np.sin(th) * Wc
     V = Pc + radius * nrm
-    faces = grid_faces(rows, cols)
-    if np.sum(vertex_area_vectors(V, faces) * nrm) < 0:
-        faces = faces[:, ::-1].copy()
+    faces = faces_along(V, grid_faces(rows, cols), nrm)
     mesh = CMesh(V, faces, nrm, units=units, kind="quad")
     return mesh.with_metadata(
         construction={
@@ -478,9 +474,7 @@ def developable(
     tang = normalize(np.stack([np.ones_like(dy), dy, 0 * dy], axis=1))
     nrm = np.stack([-tang[:, 1], tang[:, 0], 0 * dy], axis=1)
     V = np.stack([cx, cy, u - u.mean()], axis=1)
-    faces = grid_faces(rows, cols)
-    if np.sum(vertex_area_vectors(V, faces) * nrm) < 0:
-        faces = faces[:, ::-1].copy()
+    faces = faces_along(V, grid_faces(rows, cols), nrm)
     return CMesh(V, faces, nrm, units=units, kind="quad").with_metadata(
         construction={
             "name": "developable",

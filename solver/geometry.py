@@ -128,6 +128,13 @@ def vertex_area_vectors(V: FloatArray, faces: IntArray) -> FloatArray:
     return area
 
 
+def faces_along(V: FloatArray, faces: IntArray, normals: FloatArray) -> IntArray:
+    """``faces``, reversed if their area vectors point against ``normals`` on the whole."""
+    if np.sum(vertex_area_vectors(V, faces) * normals) < 0:
+        return np.ascontiguousarray(faces[:, ::-1])
+    return faces
+
+
 def estimate_normals(
     V: FloatArray,
     faces: IntArray,

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .constructions import brickwall, pipe
+from .constructions import brickwall, mean_edge_length, pipe
 from .energies import (
     CAngle,
     CLen,
@@ -36,7 +36,7 @@ from .energies import (
     ZeroTorsion,
 )
 from .errors import MeshError, SolverError
-from .geometry import normalize
+from .geometry import faces_along, normalize
 from .lm import SolveResult, solve
 from .mesh import CMesh
 from .proximity import TriangleMesh, read_reference, triangulate
@@ -275,7 +275,7 @@ def vertex_split(quad: CMesh, ratio: float = 0.25) -> tuple[CMesh, IntArray]:
                 acc -= normalize((V[w] - V[v])[None])[0]
         d[v] = acc
     d = normalize(d)
-    L = float(np.linalg.norm(V[quad.edges[:, 1]] - V[quad.edges[:, 0]], axis=1).mean())
+    L = mean_edge_length(quad)
     t = 0.5 * ratio * L * d
     A = np.arange(n)  # a(v) = v
     B = np.arange(n) + n  # b(v) = v + n
@@ -413,12 +413,8 @@ def trefoil_tube(
     aa, bb = aa[ok], bb[ok]
     ring = [(-1, 1), (-2, 0), (-1, -1), (0, 0), (1, 1), (0, 2)]
     H = np.stack([idx[(aa + da) % along, (bb + db) % around] for da, db in ring], axis=1)
-    from .geometry import vertex_area_vectors
-
-    if np.sum(vertex_area_vectors(V, H) * nrm) < 0:
-        H = H[:, ::-1].copy()
-    E = CMesh(V, H).edges
-    lbar = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+    H = faces_along(V, H, nrm)
+    lbar = mean_edge_length(CMesh(V, H))
     return CMesh(
         V * length / lbar,
         H,

@@ -45,6 +45,18 @@ def unique_edges(faces: IntArray, n: int) -> tuple[IntArray, IntArray]:
     return edges, inverse.astype(np.int64)
 
 
+def _face_counts(edges: IntArray, he_edge: IntArray) -> IntArray:
+    """Faces per edge; raises MeshError for an edge in more than two (non-manifold)."""
+    counts = np.bincount(he_edge, minlength=len(edges))
+    if np.any(counts > 2):
+        bad = int(np.flatnonzero(counts > 2)[0])
+        a, b = edges[bad]
+        raise MeshError(
+            f"non-manifold edge ({a}, {b}): it lies in {counts[bad]} faces, at most 2 allowed"
+        )
+    return counts
+
+
 def edge_faces(faces: IntArray, n: int) -> tuple[IntArray, IntArray]:
     """Edges and the (up to two) faces on each; -1 marks a boundary side.
 
@@ -57,13 +69,7 @@ def edge_faces(faces: IntArray, n: int) -> tuple[IntArray, IntArray]:
     edges, he_edge = unique_edges(faces, n)
     m, k = faces.shape
     he_face = np.repeat(np.arange(m, dtype=np.int64), k)
-    counts = np.bincount(he_edge, minlength=len(edges))
-    if np.any(counts > 2):
-        bad = int(np.flatnonzero(counts > 2)[0])
-        a, b = edges[bad]
-        raise MeshError(
-            f"non-manifold edge ({a}, {b}): it lies in {counts[bad]} faces, at most 2 allowed"
-        )
+    _face_counts(edges, he_edge)  # raises for non-manifold edges
     tail, _ = face_half_edges(faces)
     forward = tail == edges[he_edge, 0]  # half-edge runs lo -> hi
     ef = np.full((len(edges), 2), -1, dtype=np.int64)
@@ -94,13 +100,7 @@ def orient_faces(faces: IntArray, n: int) -> IntArray:
     faces = np.array(faces, dtype=np.int64, copy=True)
     m, k = faces.shape
     edges, he_edge = unique_edges(faces, n)
-    counts = np.bincount(he_edge, minlength=len(edges))
-    if np.any(counts > 2):
-        bad = int(np.flatnonzero(counts > 2)[0])
-        a, b = edges[bad]
-        raise MeshError(
-            f"non-manifold edge ({a}, {b}): it lies in {counts[bad]} faces, at most 2 allowed"
-        )
+    counts = _face_counts(edges, he_edge)
     he_face = np.repeat(np.arange(m), k)
     order = np.argsort(he_edge, kind="stable")
     sorted_edge = he_edge[order]
