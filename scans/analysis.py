@@ -311,6 +311,9 @@ def analyze(
     T = reg.transform
     Pd = P @ T[:3, :3].T + T[:3, 3]
     P_all = P_all @ T[:3, :3].T + T[:3, 3]
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(P_all)  # shared by the local node fits and the joint heights
     fit = recover_nodes(
         mesh,
         N,
@@ -319,6 +322,7 @@ def analyze(
         length=l,
         surface=surface,
         radius=radius,
+        tree=tree,
     )
     low = fit.found & (fit.confidence < min_confidence)
     found = fit.found & ~low
@@ -328,10 +332,10 @@ def analyze(
     if surface == "walls" and joint_heights:
         # heights from the whole walls between confidently found nodes, jointly
         refined, _ = refine_heights(
-            mesh, P_all, fit.positions, fit.directions, found, delta=delta, length=l
+            mesh, P_all, fit.positions, fit.directions, found, delta=delta, length=l, tree=tree
         )
         fit = replace(fit, positions=np.where(found[:, None], refined, fit.positions))
-    del P_all
+    del P_all, tree
     if found.sum() < 3:
         raise ScanError(
             f"{scan_name}: only {int(found.sum())} of {mesh.n_vertices} nodes could be recovered"

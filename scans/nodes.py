@@ -211,6 +211,7 @@ def recover_nodes(
     passes: int = 3,
     min_angle_deg: float = 8.0,
     fixed_twist: bool = True,
+    tree: Any = None,
 ) -> NodeFit:
     """Fit every node's hinge line and height from the scan ``points`` (design frame).
 
@@ -222,6 +223,7 @@ def recover_nodes(
     length : mean edge length l, mm.
     radius : points up to ``radius * l`` from the hinge are used.
     min_points : a wall needs this many points to count.
+    tree : a ``scipy.spatial.cKDTree`` of ``points`` if the caller has one.
     """
     from scipy.spatial import cKDTree
 
@@ -229,7 +231,8 @@ def recover_nodes(
     E = mesh.edges
     inc = _incident(mesh)
     n = mesh.n_vertices
-    tree = cKDTree(points)
+    if tree is None:
+        tree = cKDTree(points)
     r_out = radius * length
     r_in = 0.03 * length
     min_sin2 = float(np.sin(np.radians(min_angle_deg) / 2) ** 2)
