@@ -26,6 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("input", help="input mesh")
     p.add_argument("output", help="output mesh (.cmesh.json, .obj or .ply)")
     p.add_argument("--binary", action="store_true", help="binary little-endian PLY")
+    p.add_argument(
+        "--triangulate",
+        action="store_true",
+        help="OBJ: write each face as triangles (Open3D reads a quad OBJ as an empty mesh); "
+        "fabkit reads the faces back whole",
+    )
     p.add_argument("--no-estimate", action="store_true", help="do not estimate missing normals")
     add_quiet(p)
     p.set_defaults(func=run)
@@ -40,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
 
         mesh = mesh.with_normals(estimate_normals(mesh.vertices, mesh.faces, mesh.stars))
         log.info("estimated vertex normals")
-    out = solver.write(mesh, args.output, binary=args.binary, inputs=(args.input,))
+    out = solver.write(
+        mesh, args.output, binary=args.binary, triangulate=args.triangulate, inputs=(args.input,)
+    )
     log.info("wrote %s (%d vertices, %d faces)", out, mesh.n_vertices, mesh.n_faces)
     return 0

@@ -103,6 +103,7 @@ def write(
     path: str | os.PathLike[str],
     *,
     binary: bool = False,
+    triangulate: bool = False,
     inputs: tuple[str | os.PathLike[str], ...] = (),
 ) -> Path:
     """Write ``mesh`` atomically; the format follows the extension.
@@ -111,6 +112,9 @@ def write(
     ----------
     binary : bool
         PLY only: binary little-endian instead of ASCII.
+    triangulate : bool
+        OBJ only: each face as a fan of triangles (for Open3D and other triangle-only
+        readers); :func:`read` joins them back (see :func:`solver.io.obj.write_obj`).
     inputs : paths that must not be overwritten (the CLI passes its inputs).
     """
     p = Path(path)
@@ -122,7 +126,7 @@ def write(
             fh.write(text)
     elif fmt == "obj":
         with atomic_write(p) as fh:
-            write_obj(mesh, fh)
+            write_obj(mesh, fh, triangulate)
     else:
         with atomic_write(p, "wb") as fh:
             write_ply(mesh, fh, binary)

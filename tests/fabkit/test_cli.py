@@ -93,6 +93,18 @@ def test_convert_all_formats(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert np.max(np.abs(a.vertices - b.vertices)) <= 1e-12
 
 
+def test_convert_triangulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = solver.write(solver.demo_mesh(), tmp_path / "d.cmesh.json")
+    dst = tmp_path / "t.obj"
+    assert run(["convert", str(src), str(dst), "--triangulate"], capsys)[0] == 0
+    f_lines = [s for s in dst.read_text().splitlines() if s.startswith("f ")]
+    a = solver.read(src)
+    assert len(f_lines) == 2 * a.n_faces and all(len(s.split()) == 4 for s in f_lines)
+    b = solver.read(dst)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    assert np.max(np.abs(a.vertices - b.vertices)) <= 1e-12
+
+
 def test_convert_refuses_to_overwrite_input(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -70,6 +70,50 @@ def test_hex_round_trips(tmp_path: Path) -> None:
         _same(h, back, atol=1e-12)
 
 
+@pytest.mark.parametrize("kind", ["quad", "hex"])
+def test_triangulated_obj_opens_in_open3d_and_reads_back_whole(tmp_path: Path, kind: str) -> None:
+    """Open3D's reader skips quads and hexagons (an empty mesh); --triangulate fans them."""
+    import open3d as o3d
+
+    m = solver.knet(5, 6) if kind == "quad" else solver.brickwall(solver.knet(6, 7))
+    plain = solver.write(m, tmp_path / "plain.obj")
+    tri = solver.write(m, tmp_path / "tri.obj", triangulate=True)
+    assert len(o3d.io.read_triangle_mesh(str(plain)).triangles) == 0  # the defect
+    t = o3d.io.read_triangle_mesh(str(tri))
+    k = m.faces.shape[1]
+    assert len(t.triangles) == m.n_faces * (k - 2)
+    # Open3D reorders the vertices and keeps float32: compare what the triangles cover,
+    # the area of every face as the sum of its fan (an independent formula per face)
+    V, T = np.asarray(t.vertices), np.asarray(t.triangles)
+    area_o3d = (
+        0.5
+        * np.linalg.norm(np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]]), axis=1).sum()
+    )
+    P = m.vertices[m.faces]
+    area = sum(
+        0.5 * np.linalg.norm(np.cross(P[:, j] - P[:, 0], P[:, j + 1] - P[:, 0]), axis=1).sum()
+        for j in range(1, k - 1)
+    )
+    assert area_o3d == pytest.approx(area, rel=1e-6)
+    back = solver.read(tri)
+    assert back.kind == kind
+    _same(m, back, atol=1e-12)
+    without = m.with_normals(None) if hasattr(m, "with_normals") else m
+    back2 = solver.read(solver.write(without, tmp_path / "tri2.obj", triangulate=True))
+    np.testing.assert_array_equal(back2.faces, m.faces)
+
+
+def test_triangulated_obj_with_a_broken_fan_is_refused(tmp_path: Path) -> None:
+    m = solver.knet(3, 3)
+    p = solver.write(m, tmp_path / "tri.obj", triangulate=True)
+    lines = p.read_text().splitlines()
+    fl = [i for i, s in enumerate(lines) if s.startswith("f ")]
+    lines[fl[1]] = lines[fl[2]]  # the second triangle of face 1 replaced by another face's
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FormatError, match="tri.obj.*does not continue the fan of face 1"):
+        solver.read(p)
+
+
 def test_obj_without_normals_and_variants(tmp_path: Path) -> None:
     p = tmp_path / "plain.obj"
     p.write_text(
