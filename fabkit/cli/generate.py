@@ -15,7 +15,8 @@ from collections.abc import Callable
 
 import solver
 from solver import CMesh
-from solver.command import add_quiet
+from solver.command import add_quiet, check_out_file
+from solver.io import mesh_format
 
 from .solve import generated as _solved  # solver constructions (issue 3)
 
@@ -158,12 +159,15 @@ def _write_surface(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    inputs = (args.input,) if getattr(args, "input", None) else ()
+    # the output is checked before any work (a folder, a missing folder, an input)
+    check_out_file(args.output, inputs)
     if args.name == "surface":
         return _write_surface(args)
     if args.surface is not None:
         raise solver.MeshError(f"`generate {args.name}` takes no second name ({args.surface!r})")
+    mesh_format(args.output)
     mesh = GENERATORS[args.name][1](args)
-    inputs = (args.input,) if getattr(args, "input", None) else ()
     out = solver.write(mesh, args.output, inputs=inputs)
     log.info("wrote %s: %r", out, mesh)
     return 0

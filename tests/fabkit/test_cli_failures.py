@@ -39,7 +39,7 @@ if _where:
 
     if _where == "obj":
         import solver.io
-        solver.io.write_obj = lambda mesh, fh: _pause(fh)
+        solver.io.write_obj = lambda mesh, fh, *rest: _pause(fh)
     elif _where == "folder":
         from solver.io import output
 
@@ -402,3 +402,31 @@ def test_an_out_that_is_a_file_is_refused_before_any_work(
     err = capsys.readouterr().err
     assert err.startswith(f"error: {taken}: exists and is not a directory")
     assert taken.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("case", ["folder", "missing-folder", "input", "surface-folder"])
+def test_generate_checks_its_output_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, case: str
+) -> None:
+    from fabkit.cli import generate
+
+    def never(*_: object) -> CMesh:
+        raise AssertionError("the generator ran before the output was checked")
+
+    monkeypatch.setattr(
+        generate, "GENERATORS", {k: (h, never) for k, (h, _f) in generate.GENERATORS.items()}
+    )
+    import solver.inverse
+
+    monkeypatch.setattr(solver.inverse, "builtin_surface", never)
+    k = solver.write(solver.knet(4, 4), tmp_path / "k.cmesh.json")
+    before = k.read_bytes()
+    args = {
+        "folder": ["knet", "-o", str(tmp_path)],
+        "missing-folder": ["knet", "-o", str(tmp_path / "nope" / "g.cmesh.json")],
+        "input": ["offset", "--input", str(k), "-o", str(k)],
+        "surface-folder": ["surface", "canopy", "-o", str(tmp_path)],
+    }[case]
+    code, _, err = run(["generate", *args], capsys)
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert k.read_bytes() == before
