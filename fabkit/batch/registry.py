@@ -227,6 +227,29 @@ def generator_options(name: str) -> dict[str, Option]:
     return found
 
 
+_UNIT_IN_HELP = re.compile(r"\((mm|deg|rad|%)\)")
+
+
+def generator_unit(name: str, option: str) -> str | None:
+    """The unit ``fabkit generate``'s help gives option ``option`` (``"mm"``, ``"deg"``,
+    ``"rad"``), or None; ``name`` is the generator (its options are shared)."""
+    for act in _generate_parser()._actions:
+        if act.dest == option and act.help:
+            m = _UNIT_IN_HELP.search(act.help)
+            return m.group(1) if m else None
+    return None
+
+
+def stage_unit(name: str, option: str) -> str | None:
+    """The unit of option ``option`` of stage ``name`` (its ``batch_units``), or None."""
+    try:
+        func = get_stage(name).func
+    except BatchError:
+        return None
+    units: dict[str, str] = getattr(func, "batch_units", {})
+    return units.get(option)
+
+
 def generator(name: str) -> Callable[[argparse.Namespace], Any]:
     """The builder of generator ``name`` (it takes the namespace of ``fabkit generate``)."""
     from ..cli.generate import GENERATORS

@@ -290,3 +290,18 @@ def deploy(
 
 # the options `strips` takes through **options, for the check when a batch file loads
 strips.batch_options = strip_options  # type: ignore[attr-defined]
+
+# the units of the stages' length and angle options: the axes of summary.png
+offset.batch_units = {"distance": "mm"}  # type: ignore[attr-defined]
+perturb.batch_units = {"sigma": "relative to l"}  # type: ignore[attr-defined]
+strips.batch_units = {  # type: ignore[attr-defined]
+    name: "mm"
+    for name in (
+        "width", "margin", "kerf", "hole_diameter", "thickness", "slot_width",
+        "min_edge_distance", "label_height", "overlap", "score_inset", "spacing", "sheet",
+    )
+}  # fmt: skip
+panels.batch_units = {  # type: ignore[attr-defined]
+    "thickness": "mm", "gap": "mm", "supports": "mm", "support_width": "mm"
+}  # fmt: skip
+design.batch_units = {"length": "mm"}  # type: ignore[attr-defined]

@@ -20,6 +20,7 @@ from typing import Any
 from solver.io import OutputFolder
 
 from .errors import BatchError
+from .registry import generator_unit, stage_unit
 from .spec import Plan
 
 log = logging.getLogger(__name__)
@@ -107,6 +108,44 @@ def _color_column(plan: Plan, rows: Sequence[dict[str, Any]], names: list[str]) 
     return "time_s" if _numeric(rows, "time_s") else None
 
 
+#: the units of figure columns, by the end of their name (``radius_mm``, ``time_s`` ...)
+SUFFIX_UNITS = (
+    ("_mm", "mm"),
+    ("_percent", "%"),
+    ("_deg", "deg"),
+    ("_mpa", "MPa"),
+    ("_rel", "relative to l"),
+    ("_s", "s"),
+)
+
+
+def column_unit(plan: Plan, col: str) -> str | None:
+    """The unit of column ``col``: a figure's from its name, a varied parameter's from the
+    generator's or the stage's options (``mesh.length`` mm, ``offset.distance`` mm)."""
+    for suffix, unit in SUFFIX_UNITS:
+        if col.endswith(suffix):
+            return unit
+    if col not in plan.params:
+        return None
+    head, _, option = col.partition(".")
+    if head == "mesh":
+        gens = {t.mesh.get("generator") for t in plan.tasks if t.mesh}
+        gen = next(iter(gens)) if len(gens) == 1 else None
+        return None if not isinstance(gen, str) else generator_unit(gen, option)
+    stage = {c.label: c.name for c in plan.stages}.get(head)
+    return None if stage is None else stage_unit(stage, option)
+
+
+def axis_label(plan: Plan, col: str) -> str:
+    """``col`` with its unit, for the picture's axes (``offset.distance (mm)``,
+    ``check.radius (mm)`` for ``check.radius_mm``)."""
+    for suffix, unit in SUFFIX_UNITS:
+        if col.endswith(suffix) and len(col) > len(suffix):
+            return f"{col[: -len(suffix)]} ({unit})"
+    unit = column_unit(plan, col)
+    return f"{col} ({unit})" if unit else col
+
+
 def summary_png(plan: Plan, rows: Sequence[dict[str, Any]], names: list[str]) -> bytes:
     """The summary picture: a figure over two parameters (a scatter coloured by it), over
     one (a line), or per task (bars); failed tasks are red crosses."""
@@ -134,20 +173,20 @@ def summary_png(plan: Plan, rows: Sequence[dict[str, Any]], names: list[str]) ->
             edgecolors="k",
         )
         if color and good:
-            fig.colorbar(sc, ax=ax, label=color)
+            fig.colorbar(sc, ax=ax, label=axis_label(plan, color))
         if bad:
             ax.scatter([r[x] for r in bad], [r[y] for r in bad], marker="x", c="red", s=90,
                        label="failed")  # fmt: skip
             ax.legend(loc="best")
-        ax.set_xlabel(x)
-        ax.set_ylabel(y)
+        ax.set_xlabel(axis_label(plan, x))
+        ax.set_ylabel(axis_label(plan, y))
     elif color is not None:
         labels = [str(r["task"]) for r in rows]
         heights = [float(r.get(color) or 0.0) if r["status"] == "ok" else 0.0 for r in rows]
         colours = ["tab:blue" if r["status"] == "ok" else "tab:red" for r in rows]
         ax.bar(labels, heights, color=colours)
         ax.set_xlabel("task" + (" (red: failed)" if bad else ""))
-        ax.set_ylabel(color)
+        ax.set_ylabel(axis_label(plan, color))
         if len(labels) > 12:
             ax.tick_params(axis="x", labelrotation=90)
     else:

@@ -153,3 +153,22 @@ def test_cli_refuses_a_malformed_file_with_one_line_and_writes_nothing(
         "parameters: angle, cols, length, rows, step, turning_u, turning_v"
     ]
     assert not out.exists()
+
+
+def test_columns_carry_their_units(tmp_path: Path) -> None:
+    """summary.png's axes: parameters from the generator's or stage's options, figures by name."""
+    from fabkit.batch.table import axis_label, column_unit
+
+    plan = load(
+        write(tmp_path, SWEEP.replace("mesh.step", "mesh.length").replace("  step: 0.1\n", ""))
+    )
+    assert column_unit(plan, "mesh.length") == "mm"  # `fabkit generate --length` (mm)
+    assert column_unit(plan, "offset.distance") == "mm"
+    assert axis_label(plan, "offset.distance") == "offset.distance (mm)"
+    assert column_unit(plan, "strips.sheet_usage_percent") == "%"
+    assert column_unit(plan, "check.radius_mm") == "mm"
+    assert axis_label(plan, "check.radius_mm") == "check.radius (mm)"
+    assert column_unit(plan, "time_s") == "s"
+    assert column_unit(plan, "check.is_cmesh") is None and axis_label(plan, "task") == "task"
+    step = load(write(tmp_path, SWEEP, "b.yaml"))
+    assert axis_label(step, "mesh.step") == "mesh.step (rad)"
