@@ -142,8 +142,8 @@ def axis_label(plan: Plan, col: str) -> str:
     for suffix, unit in SUFFIX_UNITS:
         if col.endswith(suffix) and len(col) > len(suffix):
             return f"{col[: -len(suffix)]} ({unit})"
-    unit = column_unit(plan, col)
-    return f"{col} ({unit})" if unit else col
+    found = column_unit(plan, col)
+    return f"{col} ({found})" if found else col
 
 
 def summary_png(plan: Plan, rows: Sequence[dict[str, Any]], names: list[str]) -> bytes:

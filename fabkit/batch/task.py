@@ -9,7 +9,10 @@ a ``task.json`` of status ``ok`` whose files are all there is complete, and a
 re-run of the batch skips it (:func:`completed_row`). A task that fails leaves
 only its ``task.json`` (status ``failed``, the error), and its row says why.
 Math libraries run single-threaded inside each stage (threadpoolctl): one
-worker process per core, one thread each.
+worker process per core, one thread each. Files are not flushed to disk one by
+one inside a task (:func:`solver.io.durable`): the writes and renames stay
+atomic, and after a power loss a file the disk did not get is shorter than
+``task.json`` says, so the re-run redoes that task.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import numpy as np
 
 import solver
 from solver import FabkitError
-from solver.io import OutputFolder, write_json
+from solver.io import OutputFolder, durable, write_json
 
 from .context import Figure, TaskContext
 from .errors import BatchError
@@ -216,7 +219,9 @@ def run_task(spec: TaskSpec, out: str, run_id: str) -> dict[str, Any]:
     inputs = tuple(Path(p) for p in (spec.scan,) if p)
     ctx_stage = ["mesh"]
     try:
-        with OutputFolder(folder, inputs=inputs, error=BatchError) as stage:
+        # no fsync per file inside a task (solver.io.output.durable): a re-run checks the
+        # task's files against task.json, so a power loss costs the task, not the batch
+        with durable(False), OutputFolder(folder, inputs=inputs, error=BatchError) as stage:
             scan = Path(spec.scan) if spec.scan else None
             ctx = TaskContext(
                 spec.id, spec.index, spec.seed, dict(spec.params), stage, scan=scan, inputs=inputs

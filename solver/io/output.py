@@ -25,6 +25,12 @@ Every command renders first and writes last. What holds, and how:
   write of the same file; a live run's are recognised by a lock and kept), and,
   only if it strikes during the final renames (microseconds per file), a folder
   in which some files are already new.
+* Flushing to disk (``fsync`` of every file and of the folder) can be turned
+  off for a block of code with :func:`durable` (``with durable(False): ...``):
+  the batch engine does so inside a task, whose folder a re-run checks file by
+  file (a power loss then costs the task, not the batch), because one fsync per
+  file is a tenth of a small task's time and serialises parallel workers on the
+  disk. Atomicity (temporary file, staging folder, renames) is kept.
 * An output whose path is one of the command's inputs is refused before
   anything is written. Errors name the output the user asked for, never a
   staging or temporary path.
@@ -33,6 +39,7 @@ Every command renders first and writes last. What holds, and how:
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import json
 import math
 import os
@@ -54,6 +61,22 @@ except ImportError:  # pragma: no cover - not on Linux/macOS: no liveness locks
     fcntl = None  # type: ignore[assignment]
 
 PathLike = str | os.PathLike[str]
+
+#: whether writes are flushed to disk before their rename (see :func:`durable`)
+_FSYNC: contextvars.ContextVar[bool] = contextvars.ContextVar("fabkit_fsync", default=True)
+
+
+@contextlib.contextmanager
+def durable(enabled: bool = True) -> Iterator[None]:
+    """Within the block, flush every output to disk before its rename (``True``, the
+    default everywhere) or not (``False``: atomic against a killed process, not against
+    a power loss; the batch engine's tasks, which a re-run checks, use it)."""
+    token = _FSYNC.set(enabled)
+    try:
+        yield
+    finally:
+        _FSYNC.reset(token)
+
 
 #: names of the staging folders of :class:`OutputFolder` (prefix ``.fabkit-<what>-``)
 #: and of the temporary files of :func:`atomic_write`; ``tempfile`` adds 8 characters.
@@ -220,7 +243,8 @@ def atomic_write(path: PathLike, mode: str = "w") -> Iterator[IO[Any]]:
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
             fh.flush()
-            os.fsync(fh.fileno())
+            if _FSYNC.get():
+                os.fsync(fh.fileno())
         os.chmod(name, 0o644)
         os.replace(name, target)
     except BaseException as exc:
@@ -432,7 +456,8 @@ class OutputFolder:
                 raise output_error(
                     self.error, self.out / n, "is a directory, cannot write a file there"
                 )
-        for n in written:  # files that exporters wrote themselves: a full disk shows here
+        sync = _FSYNC.get()
+        for n in written if sync else ():  # files exporters wrote: a full disk shows here
             _fsync_file(self._stage / n)
         with deferred_signals():
             for name in written:
@@ -447,7 +472,8 @@ class OutputFolder:
             self._stage = None
             self._created = None
             self.files = [self.out / n for n in written]
-        _fsync_dir(self.out)
+        if sync:
+            _fsync_dir(self.out)
 
     def __exit__(
         self,

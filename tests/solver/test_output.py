@@ -302,3 +302,37 @@ def test_a_caller_s_format_error_names_the_output(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match=r"out: exists and is not a directory"):
         with OutputFolder(f, error=FormatError, prefix=".fabkit-t-"):
             pass
+
+
+def test_durable_false_skips_the_flushes_but_not_the_atomicity(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from solver.io import durable
+
+    calls: list[int] = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (calls.append(fd), real(fd))[1])
+
+    def write_both(name: str) -> None:
+        with atomic_write(tmp_path / f"{name}.txt") as fh:
+            fh.write("one")
+        with OutputFolder(tmp_path / name) as out:
+            out.write_json("a.json", {"x": 1})
+            out.path("b.txt").write_text("b")
+
+    write_both("synced")
+    synced = len(calls)
+    assert synced >= 4  # the file, a.json in atomic_write, both files at commit, the folder
+    calls.clear()
+    with durable(False):
+        write_both("relaxed")
+        with durable(True):  # nested: the inner block decides
+            with atomic_write(tmp_path / "inner.txt") as fh:
+                fh.write("x")
+    assert len(calls) == 1
+    assert (tmp_path / "relaxed.txt").read_text() == "one"
+    assert json.loads((tmp_path / "relaxed" / "a.json").read_text()) == {"x": 1}
+    assert sorted(p.name for p in (tmp_path / "relaxed").iterdir()) == ["a.json", "b.txt"]
+    calls.clear()
+    write_both("again")  # the default is back after the block
+    assert len(calls) == synced
