@@ -9,9 +9,11 @@ LocalCluster of ``--workers`` single-threaded processes; the benchmark reports
 * the speed-up of the cluster run over the serial one (start-up excluded, and included),
 * whether both give identical rows (every column but time, worker, attempts) and
   identical output bytes (every task file but ``task.json``, which records times),
-* the engine overhead per task: the cluster's wall time times its workers, less the
-  tasks' own time, per task and relative to the mean task time; and the round trip of
-  an empty task through ``client.submit`` / ``as_completed`` (the floor of that overhead),
+* the engine overhead per task: the time a worker spends between two of its tasks
+  while it has work (from the start times in ``task.json``), relative to the mean task
+  time; the idle time per task (the cluster's wall time times its workers, less the
+  tasks' own time: overhead plus the idle tail while the last tasks finish); and the
+  round trip of an empty task through ``client.submit`` / ``as_completed``,
 * what the machine could give at the time: the speed-up of pure-Python tasks on the same
   number of workers (on a shared machine the batch cannot beat it).
 
@@ -79,6 +81,26 @@ def task_bytes(out: Path) -> dict[str, bytes]:
 
 def design_rows(rows: tuple[dict[str, Any], ...]) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k not in RUN_COLUMNS} for r in rows]
+
+
+def dispatch_overhead(out: Path) -> tuple[float, float]:
+    """From the tasks' ``task.json`` (start on the wall clock, ``time_s``, worker): the time
+    per task a worker spent between its tasks while it had work (the engine's dispatch and
+    result round trip, plus the task's own final renames), and the idle tail at the end
+    (the last worker's finish minus the mean finish of all workers)."""
+    spans: dict[str, list[tuple[float, float]]] = {}
+    for f in sorted((out / "tasks").glob("*/task.json")):
+        doc = json.loads(f.read_text())
+        row = doc["row"]
+        t0 = float(doc["started_at"])
+        spans.setdefault(row["worker"], []).append((t0, t0 + float(row["time_s"])))
+    gaps, ends, n = 0.0, [], 0
+    for s in spans.values():
+        s.sort()
+        gaps += sum(b[0] - a[1] for a, b in zip(s, s[1:], strict=False))
+        ends.append(s[-1][1])
+        n += len(s)
+    return gaps / max(1, n - len(spans)), max(ends) - float(np.mean(ends))
 
 
 def _nothing(i: int) -> int:
@@ -175,6 +197,7 @@ def main() -> None:
     a, b = task_bytes(serial.out), task_bytes(local.out)
     same_bytes = a == b
     overhead = (local.wall_s * local.workers - local_task_s) / n
+    dispatch, tail = dispatch_overhead(local.out)
     floor = empty_task_round_trip(args.workers)
     capacity = machine_speedup(args.workers)
     start = float(local.cluster_start_s or 0.0)
@@ -195,6 +218,9 @@ def main() -> None:
         "files_compared": len(a),
         "overhead_per_task_s": overhead,
         "overhead_rel": overhead / float(task_s.mean()),
+        "dispatch_per_task_s": dispatch,
+        "dispatch_rel": dispatch / float(task_s.mean()),
+        "tail_s": tail,
         "empty_task_round_trip_s": floor,
         "machine_speedup": capacity,
         "load_before": load,
@@ -205,8 +231,11 @@ def main() -> None:
           f"{local.wall_s:.1f} s, start-up {start:.2f} s")  # fmt: skip
     print(f"speed-up {report['speedup']:.2f}x ({report['speedup_with_start']:.2f}x with start-up)")
     print(f"identical rows: {same_rows}; identical output bytes: {same_bytes} ({len(a)} files)")
-    print(f"engine overhead per task: {overhead * 1000:.0f} ms = {report['overhead_rel']:.1%} "
-          f"of a task; empty task round trip {floor * 1000:.1f} ms")  # fmt: skip
+    print(f"idle per task (wall x workers - task time): {overhead * 1000:.0f} ms = "
+          f"{report['overhead_rel']:.1%} of a task; idle tail {tail:.2f} s")  # fmt: skip
+    print(f"engine overhead per task (a worker's gap between its tasks): {dispatch * 1000:.1f} "
+          f"ms = {report['dispatch_rel']:.2%} of a task; empty task round trip "
+          f"{floor * 1000:.1f} ms")  # fmt: skip
     print(f"what the machine gave meanwhile (pure-Python tasks): {capacity:.2f}x; load average "
           f"after: {report['load_after'][0]:.2f}")  # fmt: skip
     (base / "bench_batch.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -212,6 +212,7 @@ def run_task(spec: TaskSpec, out: str, run_id: str) -> dict[str, Any]:
     run_id : names this run of the batch (attempts are counted per run).
     """
     t0 = time.perf_counter()
+    started_at = time.time()  # wall clock, comparable between the processes of one machine
     folder = task_folder(out, spec)
     attempts = _prepare(folder, run_id)
     row = base_row(spec)
@@ -237,7 +238,8 @@ def run_task(spec: TaskSpec, out: str, run_id: str) -> dict[str, Any]:
             row.update(status="ok", error=None, failed_stage=None, attempts=attempts)
             row.update(time_s=round(time.perf_counter() - t0, 6), worker=worker_name())
             row.update(figures)
-            stage.write_json(TASK_FILE, _task_doc(spec, row, files=files, stage_s=times))
+            doc = _task_doc(spec, row, files=files, stage_s=times, started_at=started_at)
+            stage.write_json(TASK_FILE, doc)
     except Exception as exc:
         expected = isinstance(exc, (FabkitError, OSError))
         message = str(exc) if expected else f"{type(exc).__name__}: {exc}"
