@@ -20,8 +20,10 @@ hooks:
 plugins:
   - search
   - mkdocs-jupyter:
-      include: ["notebooks/*.py"]
+      # notebooks/*.ipynb: the executed copies of the test run (tools/mkdocs_hooks.py)
+      include: ["notebooks/*.py", "notebooks/*.ipynb"]
       execute: true
+      execute_ignore: ["*.ipynb"]
       allow_errors: false
       include_source: true
   - mkdocstrings:

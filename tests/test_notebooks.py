@@ -15,7 +15,9 @@ from pathlib import Path
 
 import pytest
 
-NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("[0-9]*.py"))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))  # mkdocs_hooks: where the executed copies go
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9]*.py"))
 #: seconds a notebook may take in all on this 2-core machine
 BUDGET = 60.0
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
@@ -47,6 +49,26 @@ def execute(path: Path, workdir: Path, timeout: float = 120.0) -> object:
     return nb
 
 
+def keep_executed(path: Path, nb: object) -> Path:
+    """Write the executed notebook to ``build/notebooks/`` for the docs build, marked with its
+    source's SHA-256 (tools/mkdocs_hooks.py renders it instead of executing it again)."""
+    import os
+    import tempfile
+
+    import mkdocs_hooks
+    import nbformat
+
+    nb.metadata[mkdocs_hooks.SOURCE_KEY] = mkdocs_hooks.source_sha256(path)  # type: ignore[attr-defined]
+    executed = mkdocs_hooks.EXECUTED
+    executed.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=executed)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        nbformat.write(nb, fh)
+    target = executed / f"{path.stem}.ipynb"
+    os.replace(tmp, target)
+    return target
+
+
 def test_there_are_notebooks() -> None:
     assert [p.name for p in NOTEBOOKS][:1] == ["01_cmesh_basics.py"]
 
@@ -61,6 +83,26 @@ def test_notebook_runs(path: Path, tmp_path: Path) -> None:
     assert code and "assert" in code[-1].source and code[-1].get("execution_count")
     assert dt < 2 * BUDGET, f"{path.name} took {dt:.0f} s"
     print(f"{path.name}: {dt:.1f} s ({sys.executable})")
+    keep_executed(path, nb)  # checked: the docs build may render it
+
+
+def test_an_executed_copy_is_used_only_for_its_own_source(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The docs build renders the test run's copy of a notebook only while its source is
+    unchanged; an edited notebook is executed again."""
+    import mkdocs_hooks  # tools/, on sys.path through keep_executed's import below
+
+    monkeypatch.setattr(mkdocs_hooks, "EXECUTED", tmp_path / "executed")
+    src = tmp_path / "09_x.py"
+    src.write_text("# %%\nx = 1\n")
+    assert mkdocs_hooks.executed_copy(src) is None
+    nb = execute(src, tmp_path)
+    copy = keep_executed(src, nb)
+    assert copy.parent == tmp_path / "executed"
+    assert mkdocs_hooks.executed_copy(src) == copy
+    src.write_text("# %%\nx = 2\n")
+    assert mkdocs_hooks.executed_copy(src) is None
 
 
 def test_a_failing_cell_fails(tmp_path: Path) -> None:
