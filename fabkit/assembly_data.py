@@ -135,6 +135,7 @@ def summary(layout: Layout, nesting: Nesting, per_strip: bool) -> dict[str, Any]
         if total_sheet
         else None,
         "sheets": _sheets(nesting, part_area),
+        "nesting": None if per_strip else nesting.summary(),
         "joints": _joints(parts),
         "schedule": _schedule(layout, parts),
     }
@@ -165,7 +166,13 @@ def _md_summary(a: dict[str, Any]) -> list[str]:
     o = a["options"]
     m = a["mesh"]
     types = ", ".join(f"{k}: {v}" for k, v in a["hinges_by_type"].items())
-    R = "infinite (straight collapse)" if m["radius"] is None else f"{m['radius']:.3f} {u}"
+    ws = a.get("wider_sense") or {}
+    if m["radius"] is not None:
+        R = f"{m['radius']:.3f} {u}"
+    elif ws.get("radius") is not None:
+        R = f"{ws['radius']:.3f} {u} (the strips are arcs of this radius, Lemma 4.1)"
+    else:
+        R = "infinite (straight collapse)"
     return [
         "## Summary",
         "",

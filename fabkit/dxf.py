@@ -31,7 +31,7 @@ import os
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from solver.io import atomic_write
 
-from .contour import Contour, rigid
+from .contour import Contour, bbox, rigid
 from .errors import FabricationError
 from .nesting import Placement
 from .parts import Part
@@ -54,8 +54,15 @@ DEFAULT_COLORS: dict[str, tuple[int, int]] = {
     "CUT": (1, 0xFF0000),
     "SCORE": (5, 0x0000FF),
     "ENGRAVE": (7, 0x000000),
+    "MOUNTAIN": (6, 0xFF00FF),
+    "VALLEY": (4, 0x00C0C0),
 }
-LAYERS: tuple[str, ...] = ("CUT", "SCORE", "ENGRAVE")
+#: CUT, SCORE and ENGRAVE; score lines that are folds go on MOUNTAIN or VALLEY (seen
+#: from the sheet's face-up side, :func:`fabkit.features.fold_signs`); map all three
+#: score layers to the laser's scoring operation
+LAYERS: tuple[str, ...] = ("CUT", "SCORE", "ENGRAVE", "MOUNTAIN", "VALLEY")
+#: the layer of a score line by its fold sign (0 none, +1 mountain, -1 valley)
+FOLD_LAYER: dict[int, str] = {0: "SCORE", 1: "MOUNTAIN", -1: "VALLEY"}
 
 
 def parse_colors(spec: str | None) -> dict[str, tuple[int, int]]:
@@ -95,6 +102,14 @@ class Placed:
     engrave_bulge: FloatArray  # (E,)
     engrave_start: NDArray[np.int64]  # (k + 1,) loop i is [start[i], start[i+1])
     names: list[str]
+    #: (m,) fold of each score line: +1 mountain, -1 valley, 0 none (default: all 0)
+    score_fold: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def folds(self) -> NDArray[np.int64]:
+        """The fold sign of every score line ``(m,)`` (0 where none is given)."""
+        f = np.zeros(len(self.score), dtype=np.int64)
+        f[: len(self.score_fold)] = self.score_fold[: len(f)]
+        return f
 
     @property
     def n_engrave(self) -> int:
@@ -111,6 +126,7 @@ def place(parts: Sequence[tuple[Part, Placement]]) -> Placed:
     outers: list[Contour] = []
     holes: list[FloatArray] = []
     score: list[FloatArray] = []
+    fold: list[NDArray[np.int64]] = []
     eng_p: list[FloatArray] = []
     eng_b: list[FloatArray] = []
     sizes: list[int] = []
@@ -130,6 +146,9 @@ def place(parts: Sequence[tuple[Part, Placement]]) -> Placed:
             r[:, 0] = c * q[:, 0] - s * q[:, 1] + pl.x
             r[:, 1] = s * q[:, 0] + c * q[:, 1] + pl.y
             score.append(r.reshape(-1, 2, 2))
+            f = np.zeros(len(p.score), dtype=np.int64)
+            f[: len(p.fold)] = p.fold[: len(f)]
+            fold.append(f)
         if p.engrave:
             # one transform for all of a part's engraving
             eng_p.append(rigid(np.concatenate([e.pts for e in p.engrave]), pl.rotation, sh))
@@ -144,6 +163,7 @@ def place(parts: Sequence[tuple[Part, Placement]]) -> Placed:
         np.concatenate(eng_b) if eng_b else np.zeros(0),
         np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64),
         names,
+        np.concatenate(fold) if fold else np.zeros(0, dtype=np.int64),
     )
 
 
@@ -233,9 +253,10 @@ def entities_text(placed: Placed, first_handle: int, owner: str) -> tuple[str, i
                 )
             )
     sv = _nums(placed.score.reshape(-1))
+    folds = placed.folds().tolist()
     for k in range(0, len(sv), 4):
         x0, y0, x1, y1 = sv[k : k + 4]
-        head("LINE", "SCORE", "AcDbLine")
+        head("LINE", FOLD_LAYER[folds[k // 4]], "AcDbLine")
         out.append(f" 10\n{x0}\n 20\n{y0}\n 30\n0.0\n 11\n{x1}\n 21\n{y1}\n 31\n0.0\n")
     hv = _nums(placed.holes.reshape(-1))
     for k in range(0, len(hv), 3):
@@ -247,11 +268,41 @@ def entities_text(placed: Placed, first_handle: int, owner: str) -> tuple[str, i
     return "".join(out), h - first_handle
 
 
+def geometry_extents(placed: Placed) -> tuple[float, float, float, float] | None:
+    """The bounding box (xmin, ymin, xmax, ymax) of everything in ``placed`` (arcs of the
+    outer contours exact, holes as discs), or None when it is empty."""
+    boxes = [bbox(c) for c in placed.outers]
+    if len(placed.holes):
+        h = placed.holes
+        boxes.append(
+            (
+                float(np.min(h[:, 0] - h[:, 2])),
+                float(np.min(h[:, 1] - h[:, 2])),
+                float(np.max(h[:, 0] + h[:, 2])),
+                float(np.max(h[:, 1] + h[:, 2])),
+            )
+        )
+    for pts in (placed.score.reshape(-1, 2), placed.engrave_pts):
+        if len(pts):
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            boxes.append((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+    if not boxes:
+        return None
+    b = np.array(boxes)
+    return (float(b[:, 0].min()), float(b[:, 1].min()), float(b[:, 2].max()), float(b[:, 3].max()))
+
+
 def build_document(
     colors: dict[str, tuple[int, int]] | None = None,
     extents: tuple[float, float, float, float] | None = None,
+    *,
+    limits: tuple[float, float, float, float] | None = None,
 ) -> Any:
-    """An empty ezdxf document (R2010, mm) with the layers CUT, SCORE and ENGRAVE."""
+    """An empty ezdxf document (R2010, mm) with the layers CUT, SCORE and ENGRAVE.
+
+    ``extents`` (xmin, ymin, xmax, ymax) go to ``$EXTMIN/$EXTMAX`` (the drawing's real
+    extents), ``limits`` to ``$LIMMIN/$LIMMAX`` (the sheet); each defaults to the other.
+    """
     import ezdxf
     from ezdxf import colors as ecol
     from ezdxf import units
@@ -261,11 +312,13 @@ def build_document(
         doc = ezdxf.new("R2010", setup=False, units=units.MM)
     doc.header["$MEASUREMENT"] = 1  # metric
     doc.header["$LUNITS"] = 2  # decimal
-    if extents is not None:
+    extents = extents or limits
+    limits = limits or extents
+    if extents is not None and limits is not None:
         doc.header["$EXTMIN"] = (extents[0], extents[1], 0.0)
         doc.header["$EXTMAX"] = (extents[2], extents[3], 0.0)
-        doc.header["$LIMMIN"] = (extents[0], extents[1])
-        doc.header["$LIMMAX"] = (extents[2], extents[3])
+        doc.header["$LIMMIN"] = (limits[0], limits[1])
+        doc.header["$LIMMAX"] = (limits[2], limits[3])
     for name in LAYERS:
         aci, rgb = cmap[name]
         layer = doc.layers.add(name, color=aci)
@@ -281,8 +334,13 @@ def write_dxf(
     colors: dict[str, tuple[int, int]] | None = None,
     extents: tuple[float, float, float, float] | None = None,
 ) -> Path:
-    """Write ``placed`` as a DXF file atomically; raises if ``doc.audit()`` finds errors."""
-    doc = build_document(colors, extents)
+    """Write ``placed`` as a DXF file atomically; raises if ``doc.audit()`` finds errors.
+
+    ``extents`` is the sheet (xmin, ymin, xmax, ymax), written as ``$LIMMIN/$LIMMAX``;
+    ``$EXTMIN/$EXTMAX`` are the real extents of the geometry (:func:`geometry_extents`),
+    or the sheet for an empty drawing.
+    """
+    doc = build_document(colors, geometry_extents(placed) or extents, limits=extents)
     auditor = doc.audit()
     if auditor.has_errors:
         msg = "; ".join(str(e.message) for e in auditor.errors[:3])
@@ -366,25 +424,41 @@ def write_svg(
     colors: dict[str, tuple[int, int]] | None = None,
     title: str = "",
 ) -> Path:
-    """An SVG preview of a sheet in mm (y up as in the DXF), sheet outline in grey."""
-    cmap = colors or DEFAULT_COLORS
-    cut, score, eng = (_hex(cmap[k][1]) for k in LAYERS)
+    """An SVG preview of a sheet in mm (y up as in the DXF).
+
+    The sheet is the SVG page itself (``width``/``height``/``viewBox``, a light grey
+    page background by CSS), not a shape: laser programs that import the SVG take
+    the page as the document bounds and create no path for it, so nothing cuts the
+    sheet outline. Every drawn path is a part's geometry.
+    """
+    cmap = {**DEFAULT_COLORS, **(colors or {})}
+    cut, score, eng, mountain, valley = (_hex(cmap[k][1]) for k in LAYERS)
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{width:g}mm" height="{height:g}mm" '
-        f'viewBox="0 0 {width:g} {height:g}">',
+        f'viewBox="0 0 {width:g} {height:g}" style="background-color:#f2f2f2">',
         f"<title>{title}</title>",
-        f'<rect x="0" y="0" width="{width:g}" height="{height:g}" fill="white" stroke="#999999" '
-        'stroke-width="0.5"/>',
+        f"<desc>sheet {width:g} x {height:g} mm = this page (no outline shape, nothing to cut)"
+        "</desc>",
         f'<g transform="matrix(0.001 0 0 -0.001 0 {height:g})" fill="none" stroke-width="150">',
     ]
     if placed.n_engrave:
         d = _svg_packed(placed)
         lines.append(f'<path d="{d}" fill="{eng}" fill-rule="evenodd" stroke="none"/>')
     if len(placed.score):
-        sc = np.round(placed.score * 1000).astype(np.int64).reshape(-1, 4).tolist()
-        d = "".join(f"M{x0} {y0}L{x1} {y1}" for x0, y0, x1, y1 in sc)
-        lines.append(f'<path d="{d}" stroke="{score}"/>')
+        sc = np.round(placed.score * 1000).astype(np.int64).reshape(-1, 4)
+        folds = placed.folds()
+        # origami convention: valley dashed, mountain dash-dot, no fold solid
+        for sign, col, dash in (
+            (0, score, ""),
+            (1, mountain, "1200 500 250 500"),
+            (-1, valley, "800 500"),
+        ):
+            rows = sc[folds == sign].tolist()
+            if rows:
+                d = "".join(f"M{x0} {y0}L{x1} {y1}" for x0, y0, x1, y1 in rows)
+                extra = f' stroke-dasharray="{dash}"' if dash else ""
+                lines.append(f'<path class="{FOLD_LAYER[sign]}" d="{d}" stroke="{col}"{extra}/>')
     for x, y, r in np.round(placed.holes * 1000).astype(np.int64).tolist():
         lines.append(f'<circle cx="{x}" cy="{y}" r="{r}" stroke="{cut}"/>')
     if placed.outers:
@@ -415,8 +489,8 @@ def write_png(
     from matplotlib.collections import LineCollection, PathCollection
     from matplotlib.path import Path as MPath
 
-    cmap = colors or DEFAULT_COLORS
-    cut, score, eng = (_hex(cmap[k][1]) for k in LAYERS)
+    cmap = {**DEFAULT_COLORS, **(colors or {})}
+    cut, score, eng, mountain, valley = (_hex(cmap[k][1]) for k in LAYERS)
     scale = 10.0 / max(width, height)
     fig = plt.figure(figsize=(width * scale, height * scale + 0.4))
     ax = fig.add_axes((0.01, 0.01, 0.98, 0.98 * height * scale / (height * scale + 0.4)))
@@ -438,9 +512,22 @@ def write_png(
             autolim=False,
         )
     if len(placed.score):
-        ax.add_collection(
-            LineCollection(list(placed.score), colors=score, linewidths=0.4), autolim=False
-        )
+        folds = placed.folds()
+        for sign, col, style in (
+            (0, score, "solid"),
+            (1, mountain, "dashdot"),
+            (-1, valley, "dashed"),
+        ):
+            sel = placed.score[folds == sign]
+            if len(sel):
+                ax.add_collection(
+                    LineCollection(list(sel), colors=col, linewidths=0.4, linestyles=style),
+                    autolim=False,
+                )
+        if np.any(folds):
+            title = (title + "; " if title else "") + (
+                "folds seen face up: mountain dash-dot, valley dashed"
+            )
     if len(placed.holes):
         t = np.linspace(0, 2 * np.pi, 17)
         circ = [

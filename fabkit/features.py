@@ -36,6 +36,15 @@ from .strips import HINGE_STYLES, FlatStrip, Layout, Options
 
 FloatArray = NDArray[np.float64]
 
+#: glue marks (hex) run between GLUE_INNER x width and GLUE_OUTER x width in from each edge
+GLUE_INNER = 0.11
+GLUE_OUTER = 0.04
+#: labels stand LABEL_OFFSET x width beside the centre line
+LABEL_OFFSET = 0.08
+#: least gap between a label and a glue mark, as a fraction of the width (0.5 mm on a
+#: 10 mm strip): the clearance rule of hex labels, checked by :func:`check_options`
+LABEL_GLUE_CLEARANCE = 0.05
+
 
 # ------------------------------------------------------------------ options
 def slot_width(opt: Options) -> float:
@@ -80,6 +89,13 @@ def slot_side(mesh: CMesh, family: int, node: int, glued: int = 0) -> int:
     return 1 if (family + par) % 2 == 0 else -1
 
 
+def max_hex_label_height(width: float) -> float:
+    """The tallest label that keeps :data:`LABEL_GLUE_CLEARANCE` x width from the glue marks:
+    the marks start at ``(1/2 - GLUE_INNER) width`` from the centre line, labels at
+    ``LABEL_OFFSET x width`` (0.26 x width; the default height is 0.25 x width)."""
+    return (0.5 - GLUE_INNER - LABEL_OFFSET - LABEL_GLUE_CLEARANCE) * width
+
+
 def check_options(layout: Layout) -> None:
     """Material and feature checks with clear errors (hole to edge, slot vs thickness)."""
     opt = layout.options
@@ -95,6 +111,12 @@ def check_options(layout: Layout) -> None:
             raise FabricationError(
                 f"label height {h:g} mm does not fit the strip: it must be positive and at most "
                 f"0.34 x width = {0.34 * layout.width:.3g} mm (two rows beside the centre line)"
+            )
+        if layout.mesh.kind == "hex" and h > max_hex_label_height(layout.width) + 1e-12:
+            raise FabricationError(
+                f"label height {h:g} mm would come within {LABEL_GLUE_CLEARANCE:g} x width of "
+                f"the glue marks; on hex meshes it must be at most "
+                f"{max_hex_label_height(layout.width):.3g} mm"
             )
     if opt.hinge == "slot":
         _check_slots(layout)
@@ -192,6 +214,35 @@ def score_lines(
     ).reshape(-1, 2, 2)
 
 
+def fold_signs(layout: Layout, fs: FlatStrip, idx: list[int]) -> NDArray[np.int64]:
+    """Fold direction of the score line at each node of ``idx``: +1 mountain, -1 valley,
+    0 no fold (a strip end, or no turn), seen from the sheet's face-up side.
+
+    The flat strip has the station along +x and the hinge n(v) along +y, and
+    placements only rotate, so its face-up side is the side ``t x n`` of the built
+    strip (t the direction of travel). At an inner node v between the edges
+    t1 = v - u and t2 = w - v the strip turns about n(v) by the sign of
+    ``det[t1, t2, n(v)]``; turning left (positive) puts the face-up side on the
+    outside of the crease, a mountain fold; turning right, a valley fold.
+    """
+    out = np.zeros(len(idx), dtype=np.int64)
+    mesh = layout.mesh
+    if mesh.normals is None:
+        return out
+    V = mesh.vertices
+    N = np.asarray(mesh.normals)
+    nodes = fs.nodes
+    for k, i in enumerate(idx):
+        if i == 0 or i >= len(nodes) - 1:
+            continue
+        u, v, w = int(nodes[i - 1]), int(nodes[i]), int(nodes[i + 1])
+        t1, t2 = V[v] - V[u], V[w] - V[v]
+        tau = float(np.dot(np.cross(t1, t2), N[v]))
+        if abs(tau) > 1e-9 * float(np.linalg.norm(t1) * np.linalg.norm(t2)):
+            out[k] = 1 if tau > 0 else -1
+    return out
+
+
 def glue_marks(
     fs: FlatStrip, first: int, last: int, width: float, feat: float
 ) -> tuple[list[Contour], int]:
@@ -208,7 +259,9 @@ def glue_marks(
             g1 = float(st[j + 1]) - feat - 0.1 * width
             if g1 > g0:
                 for sgn in (1, -1):
-                    y0, y1 = sorted((sgn * (delta - 0.14 * width), sgn * (delta - 0.06 * width)))
+                    y0, y1 = sorted(
+                        (sgn * (delta - GLUE_INNER * width), sgn * (delta - GLUE_OUTER * width))
+                    )
                     out.append(fs.frame.band(g0, g1, y0, y1))
                 count += 1
     return out, count
@@ -258,7 +311,7 @@ def node_labels(
         hh = fit_label(txt, h, span - 2 * gap, s0, end)
         if hh is None:
             continue
-        out.extend(_text(fs.frame, txt, hh, s0, 0.08 * w))
+        out.extend(_text(fs.frame, txt, hh, s0, LABEL_OFFSET * w))
     return out
 
 
@@ -283,7 +336,7 @@ def name_label(
     hh = fit_label(name + ">", h, room - 1.6 * h, s0, end)
     if hh is None:
         return []
-    out = _text(frame, name, hh, s0, -0.08 * w - hh)
+    out = _text(frame, name, hh, s0, -LABEL_OFFSET * w - hh)
     s_arrow = s0 + labels.text_width(name, hh) + 0.4 * hh
     tang = frame.tangent(s_arrow)
     out.append(
@@ -291,7 +344,7 @@ def name_label(
             labels.arrow_outline(
                 1.2 * hh,
                 hh,
-                tuple(frame.point(s_arrow, 0.0, -0.08 * w - hh / 2)),
+                tuple(frame.point(s_arrow, 0.0, -LABEL_OFFSET * w - hh / 2)),
                 math.atan2(tang[1], tang[0]),
             )
         )

@@ -20,15 +20,34 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
-from .contour import bbox, rotate
+import numpy as np
+
+from .contour import area, bbox, rotate
 from .errors import FabricationError
 from .parts import Part, check_spacing, make_parts
 from .strips import Layout
 
 log = logging.getLogger(__name__)
+
+#: nesting engines: ``shelf`` (shelves of rectangles, first fit by decreasing height),
+#: ``rect`` (maximal-rectangles bin packing with quarter turns), ``spyrrow`` (polygon
+#: strip packing by sparrow, wrapped sheet by sheet) and ``auto`` (the first of these
+#: that reaches the area bound, else the fewest sheets)
+ENGINES: tuple[str, ...] = ("auto", "shelf", "rect", "spyrrow")
+#: default time budget (seconds) of ``auto`` for spyrrow: 0, none (the fast engines only)
+DEFAULT_TIME = 0.0
+#: the time budget of the ``spyrrow`` engine when none is given, seconds
+SPYRROW_TIME = 20.0
+#: the time budget of ``fabkit export strips|hinges`` (``--nest-time``), seconds
+EXPORT_TIME = 20.0
+#: ``auto`` runs spyrrow only up to this many parts (beyond, its evaluation budget
+#: would not reach a good packing within the time budget of an export)
+AUTO_POLYGON_PARTS = 120
 
 
 @dataclass(frozen=True)
@@ -69,6 +88,44 @@ class Nesting:
     width: float
     height: float
     spacing: float
+    engine: str = "shelf"
+    tried: tuple[str, ...] = ()
+    time_s: float = 0.0
+    bound: int = 0
+
+    time_limit: float = 0.0
+    seed: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        """The ``nesting`` key of ``assembly.json``: the engine whose result was kept, the
+        engines tried, the sheet count, the area bound, the usage (%), spyrrow's time
+        budget and seed. The time taken (:attr:`time_s`) is logged, not written, so that
+        reruns stay byte-identical."""
+        total = sum(sh.width * sh.height for sh in self.sheets)
+        used = sum(part_area(p) for p in self.parts)
+        return {
+            "engine": self.engine,
+            "tried": list(self.tried),
+            "sheets": len(self.sheets),
+            "area_bound_sheets": self.bound,
+            "usage": round(100 * used / total, 3) if total else None,
+            "time_limit_s": self.time_limit,
+            "seed": self.seed,
+        }
+
+
+def part_area(p: Part) -> float:
+    """The material area of a part: its outer contour less its pin holes (mm^2)."""
+    return area(p.outer) - float(np.sum(math.pi * p.holes[:, 2] ** 2))
+
+
+def sheet_bound(parts: Sequence[Part], sheet: tuple[float, float], spacing: float) -> int:
+    """A lower bound on the number of sheets: the parts' area over the sheet's area inside
+    the border, rounded up (at least 1 for a non-empty list)."""
+    if not parts:
+        return 0
+    W, H = sheet[0] - 2 * spacing, sheet[1] - 2 * spacing
+    return max(1, math.ceil(sum(area(p.outer) for p in parts) / (W * H) - 1e-9))
 
 
 #: a part turned chord-horizontal: (part, rotation, xmin, ymin, xmax, ymax)
@@ -198,27 +255,120 @@ def _shelf_for(
     return None
 
 
-def place(
-    parts: Sequence[Part], sheet: tuple[float, float] = (600.0, 400.0), spacing: float = 5.0
-) -> Nesting:
-    """Place finished ``parts`` on as few sheets of ``sheet`` (mm) as the shelf heuristic
-    finds, ``spacing`` apart and from the sheet border."""
-    check_spacing(spacing)
-    SW, SH = sheet
+def _turned(item: _Item) -> _Item:
+    """The item turned a quarter counter-clockwise: (x, y) -> (h - y, x)."""
+    w, h, members = item
+    return h, w, [(p, rot + math.pi / 2, h - dy, dx) for p, rot, dx, dy in members]
+
+
+class _Bin:
+    """Free space of one sheet for maximal-rectangles packing (Jylanki 2010, MAXRECTS).
+
+    Coordinates are those of the room inside the border grown by the spacing, so a
+    rectangle ``w x h`` is stored as ``(w + s) x (h + s)`` and neighbours keep ``s``.
+    """
+
+    def __init__(self, W: float, H: float) -> None:
+        self.free: list[tuple[float, float, float, float]] = [(0.0, 0.0, W, H)]
+
+    def best(self, w: float, h: float) -> tuple[float, float, float, float] | None:
+        """Best short side fit: (short leftover, long leftover, y, x) or None."""
+        out = None
+        for x, y, fw, fh in self.free:
+            if w <= fw + 1e-9 and h <= fh + 1e-9:
+                key = (min(fw - w, fh - h), max(fw - w, fh - h), y, x)
+                if out is None or key < out:
+                    out = key
+        return out
+
+    def take(self, x: float, y: float, w: float, h: float) -> None:
+        """Remove the rectangle from the free space and keep only maximal free rectangles."""
+        new: list[tuple[float, float, float, float]] = []
+        for f in self.free:
+            fx, fy, fw, fh = f
+            if (
+                x >= fx + fw - 1e-9
+                or x + w <= fx + 1e-9
+                or y >= fy + fh - 1e-9
+                or y + h <= fy + 1e-9
+            ):
+                new.append(f)
+                continue
+            if x > fx + 1e-9:
+                new.append((fx, fy, x - fx, fh))
+            if x + w < fx + fw - 1e-9:
+                new.append((x + w, fy, fx + fw - x - w, fh))
+            if y > fy + 1e-9:
+                new.append((fx, fy, fw, y - fy))
+            if y + h < fy + fh - 1e-9:
+                new.append((fx, y + h, fw, fy + fh - y - h))
+        new = list(dict.fromkeys(new))
+        self.free = [
+            a
+            for i, a in enumerate(new)
+            if not any(
+                j != i
+                and b[0] <= a[0] + 1e-9
+                and b[1] <= a[1] + 1e-9
+                and a[0] + a[2] <= b[0] + b[2] + 1e-9
+                and a[1] + a[3] <= b[1] + b[3] + 1e-9
+                and (b != a or j < i)
+                for j, b in enumerate(new)
+            )
+        ]
+
+
+def _maxrects(
+    items: list[_Item], SW: float, SH: float, spacing: float
+) -> list[list[tuple[Part, Placement]]]:
+    """The ``rect`` engine: maximal-rectangles bin packing of the items (stacks and
+    rectangles), each as is or turned a quarter, best short side fit, first sheet that
+    takes it; items by decreasing area."""
+    s = spacing
+    W, H = SW - 2 * s, SH - 2 * s
+    bins: list[_Bin] = []
+    sheets: list[list[tuple[Part, Placement]]] = []
+    order = sorted(
+        items,
+        key=lambda it: (-it[0] * it[1], -max(it[0], it[1]), it[2][0][0].strip, it[2][0][0].piece),
+    )
+    for item in order:
+        choices = [item, _turned(item)]
+        spot = None
+        for bi, b in enumerate([*bins, None]):
+            if b is None:
+                b = _Bin(W + s, H + s)
+                bins.append(b)
+                sheets.append([])
+            fits = []
+            for k, c in enumerate(choices):
+                f = b.best(c[0] + s, c[1] + s)
+                if f is not None:
+                    fits.append((f, k))
+            if fits:
+                f, k = min(fits)
+                spot = (bi, f[3], f[2], choices[k])
+                break
+        assert spot is not None  # every item fits an empty sheet (_check_items)
+        bi, x, y, (w, h, members) = spot
+        bins[bi].take(x, y, w + s, h + s)
+        for p, rot, dx, dy in members:
+            sheets[bi].append((p, Placement(bi + 1, s + x + dx, s + y + dy, rot)))
+    return sheets
+
+
+def _shelf(
+    items: list[_Item], SW: float, SH: float, spacing: float
+) -> list[list[tuple[Part, Placement]]]:
+    """Today's shelf packer: first fit by decreasing height (the ``shelf`` engine)."""
     W, H = SW - 2 * spacing, SH - 2 * spacing
-    sheets: list[Sheet] = []
+    sheets: list[list[tuple[Part, Placement]]] = []
     shelves: list[list[float]] = []  # per shelf: sheet index, y, height, x used
     heights: list[float] = []  # used height per sheet
-    placements: dict[str, Placement] = {}
-    for w, h, members in _items(parts, W, H, spacing):
-        if w > W + 1e-9 or h > H + 1e-9:
-            raise FabricationError(
-                f"strip {members[0][0].name} ({w:.1f} x {h:.1f} mm) does not fit on the "
-                f"{SW:g} x {SH:g} mm sheet"
-            )
+    for w, h, members in items:
         spot = _shelf_for(shelves, heights, w, h, W, H, spacing)
         if spot is None:
-            sheets.append(Sheet(len(sheets) + 1, SW, SH))
+            sheets.append([])
             heights.append(h + spacing)
             spot = [len(sheets) - 1, 0.0, h, 0.0]
             shelves.append(spot)
@@ -226,13 +376,117 @@ def place(
         ox, oy = spacing + spot[3], spacing + spot[1]
         spot[3] += w + spacing
         for p, rot, dx, dy in members:
-            pl = Placement(si + 1, ox + dx, oy + dy, rot)
-            sheets[si].parts.append((p, pl))
-            placements[p.name] = pl
-    for sh_ in sheets:
-        sh_.parts.sort(key=lambda t: (t[0].strip, t[0].piece))
-    log.info("%d parts on %d sheets of %g x %g mm", len(parts), len(sheets), SW, SH)
-    return Nesting(sheets, placements, list(parts), SW, SH, spacing)
+            sheets[si].append((p, Placement(si + 1, ox + dx, oy + dy, rot)))
+    return sheets
+
+
+def _check_items(items: list[_Item], SW: float, SH: float, spacing: float) -> None:
+    W, H = SW - 2 * spacing, SH - 2 * spacing
+    for w, h, members in items:
+        if w > W + 1e-9 or h > H + 1e-9:
+            raise FabricationError(
+                f"strip {members[0][0].name} ({w:.1f} x {h:.1f} mm) does not fit on the "
+                f"{SW:g} x {SH:g} mm sheet"
+            )
+
+
+def _auto_polygons(parts: Sequence[Part], time_limit: float) -> bool:
+    """Whether ``auto`` goes on to spyrrow: only with a time budget and few enough parts."""
+    if time_limit <= 0:
+        log.info("auto nesting: no time budget for spyrrow (--nest-time)")
+        return False
+    if len(parts) > AUTO_POLYGON_PARTS:
+        log.info("auto nesting: %d parts, more than spyrrow runs on in auto", len(parts))
+        return False
+    return True
+
+
+def place(
+    parts: Sequence[Part],
+    sheet: tuple[float, float] = (600.0, 400.0),
+    spacing: float = 5.0,
+    *,
+    engine: str = "auto",
+    time_limit: float = DEFAULT_TIME,
+    seed: int = 0,
+) -> Nesting:
+    """Place finished ``parts`` on sheets of ``sheet`` (mm), ``spacing`` apart and from the
+    sheet border.
+
+    Parameters
+    ----------
+    parts : the finished parts (:func:`fabkit.parts.make_parts`).
+    sheet : (width, height) in mm.
+    spacing : gap between parts and to the sheet border, mm.
+    engine : ``"auto"`` (default), ``"shelf"``, ``"rect"`` or ``"spyrrow"`` (see
+        :data:`ENGINES`). ``auto`` runs the shelf packer, then the rectangle bin
+        packer, and stops at the first that reaches the area bound
+        (:func:`sheet_bound`); otherwise, given a ``time_limit`` and at most
+        :data:`AUTO_POLYGON_PARTS` parts, it runs spyrrow sheet by sheet; it keeps
+        whichever result has the fewest sheets (never more than ``shelf``).
+    time_limit : seconds for spyrrow (whole run; each sheet gets what is left, at
+        least one second). 0 (default): ``auto`` stops after the fast engines and
+        ``spyrrow`` takes :data:`SPYRROW_TIME`.
+    seed : spyrrow's random seed (with one worker thread and an evaluation budget the
+        result depends only on the seed, see :func:`fabkit.nesting_spyrrow.pack`).
+
+    Returns
+    -------
+    Nesting
+        With ``engine`` (the one whose result was kept), ``tried`` and ``time_s``.
+    """
+    check_spacing(spacing)
+    if engine not in ENGINES:
+        raise FabricationError(
+            f"nesting engine must be one of {', '.join(ENGINES)}, got {engine!r}"
+        )
+    if not (time_limit >= 0 and math.isfinite(time_limit)):
+        raise FabricationError(f"nesting time must be a number of seconds >= 0, got {time_limit}")
+    SW, SH = sheet
+    W, H = SW - 2 * spacing, SH - 2 * spacing
+    t0 = time.perf_counter()
+    items = _items(parts, W, H, spacing)
+    _check_items(items, SW, SH, spacing)
+    bound = sheet_bound(parts, sheet, spacing)
+    tried: list[str] = []
+    best: list[list[tuple[Part, Placement]]] | None = None
+    used = engine
+    for name in ("shelf", "rect", "spyrrow"):
+        if engine not in ("auto", name):
+            continue
+        if name == "spyrrow" and engine == "auto" and not _auto_polygons(parts, time_limit):
+            break
+        if name == "spyrrow":
+            from .nesting_spyrrow import pack
+
+            budget = time_limit or SPYRROW_TIME
+            left = max(1.0, budget - (time.perf_counter() - t0))
+            result = pack(parts, sheet, spacing, time_limit=left, seed=seed)
+        elif name == "rect":
+            result = _maxrects(items, SW, SH, spacing)
+        else:
+            result = _shelf(items, SW, SH, spacing)
+        tried.append(name)
+        log.debug("nesting engine %s: %d sheets (bound %d)", name, len(result), bound)
+        if best is None or len(result) < len(best):
+            best, used = result, name
+        if len(best) <= bound:
+            break
+    assert best is not None
+    sheets = [
+        Sheet(i + 1, SW, SH, sorted(ps, key=lambda t: (t[0].strip, t[0].piece)))
+        for i, ps in enumerate(best)
+    ]
+    placements = {p.name: pl for sh_ in sheets for p, pl in sh_.parts}
+    dt = time.perf_counter() - t0
+    log.info(
+        "%d parts on %d sheets of %g x %g mm (%s nester, area bound %d, %.2f s)",
+        len(parts), len(sheets), SW, SH, used, bound, dt,
+    )  # fmt: skip
+    return Nesting(
+        sheets, placements, list(parts), SW, SH, spacing, used, tuple(tried), dt, bound,
+        time_limit, seed,
+    )  # fmt: skip
 
 
 def place_each(parts: Sequence[Part], spacing: float = 5.0) -> Nesting:
@@ -255,10 +509,14 @@ def nest(
     spacing: float = 5.0,
     *,
     split: bool = True,
+    engine: str = "auto",
+    time_limit: float = DEFAULT_TIME,
+    seed: int = 0,
 ) -> Nesting:
     """The parts of ``layout`` (:func:`fabkit.parts.make_parts`: split to fit ``sheet``),
-    placed on sheets (:func:`place`)."""
-    return place(make_parts(layout, sheet, spacing, split=split), sheet, spacing)
+    placed on sheets (:func:`place`, with its ``engine``, ``time_limit`` and ``seed``)."""
+    parts = make_parts(layout, sheet, spacing, split=split)
+    return place(parts, sheet, spacing, engine=engine, time_limit=time_limit, seed=seed)
 
 
 def single(layout: Layout) -> Nesting:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +33,7 @@ from .errors import FabricationError
 from .features import (
     engrave_clearance,
     feature_radius,
+    fold_signs,
     glue_marks,
     hinge_holes,
     name_label,
@@ -86,6 +87,8 @@ class Part:
     sweep: float
     half_width: float
     kerf: float
+    #: per score line: +1 mountain, -1 valley, 0 no fold (:func:`fabkit.features.fold_signs`)
+    fold: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 # ------------------------------------------------------------ outer contour
@@ -188,10 +191,12 @@ def make_part(
     outer = outer_contour(frame, st, span, delta + opt.kerf / 2, opt.kerf, notch, hw)
     holes = np.zeros((0, 3))
     score = np.zeros((0, 2, 2))
+    fold = np.zeros(0, dtype=np.int64)
     if opt.hinge == "hole":
         holes = hinge_holes(frame, st, idx, opt, delta)
     elif opt.hinge == "score":
         score = score_lines(frame, st, idx, opt, delta)
+        fold = fold_signs(layout, fs, idx)
     feat = engrave_clearance(opt)
     engrave, glue = glue_marks(fs, first, last, layout.width, feat)
     if opt.labels:
@@ -222,6 +227,7 @@ def make_part(
         sweep=(end - start) / fs.radius if fs.radius else 0.0,
         half_width=delta,
         kerf=opt.kerf,
+        fold=fold,
     )
 
 

@@ -18,6 +18,8 @@ writes
 
 * ``sheet-NNN.dxf`` (+ ``.svg``, ``.png`` previews): nested strips per sheet, or
   with ``per_strip`` one ``strip-NNNN.dxf`` (+ ``.svg``) per strip;
+* ``strips3d.png`` (with the previews): the strips in 3D along the normals, hinges
+  marked, coloured by family (:func:`write_picture`);
 * ``hinges.json``: the hinge layout (:mod:`fabkit.hinges`);
 * ``assembly.json`` and ``assembly.md``: counts, cut length, sheet usage,
   hinges by type, split joints and the strip schedule (bill of materials).
@@ -46,14 +48,14 @@ from . import dxf, hinges
 from .assembly_data import markdown, summary
 from .errors import FabricationError
 from .features import check_options
-from .nesting import Nesting, Sheet, place, place_each
+from .nesting import EXPORT_TIME, Nesting, Sheet, place, place_each
 from .parts import make_parts
 from .strips import Layout, Options, flatten
 
 log = logging.getLogger(__name__)
 
 #: files this exporter owns in its output directory (stale ones are removed)
-OWNED = r"^(sheet-\d+\.(dxf|svg|png)|strip-\d+(\.\d+)?\.(dxf|svg))$"
+OWNED = r"^(sheet-\d+\.(dxf|svg|png)|strip-\d+(\.\d+)?\.(dxf|svg)|strips3d\.png)$"
 
 
 @dataclass(frozen=True)
@@ -89,8 +91,14 @@ def prepare(
     split: bool = True,
     force: bool = False,
     tol: float = 1e-6,
+    nest_engine: str = "auto",
+    nest_time: float = EXPORT_TIME,
+    seed: int = 0,
 ) -> StripJob:
     """Run the strip pipeline on ``mesh``: mm, check, layout, parts, nesting, tables.
+
+    ``nest_engine``, ``nest_time`` (seconds) and ``seed`` choose the nester
+    (:func:`fabkit.nesting.place`); ``assembly.json`` says which one's result was kept.
 
     Raises
     ------
@@ -109,7 +117,8 @@ def prepare(
     if per_strip:
         nesting = place_each(make_parts(layout, None, 0.0))
     else:
-        nesting = place(make_parts(layout, sheet, spacing, split=split), sheet, spacing)
+        parts = make_parts(layout, sheet, spacing, split=split)
+        nesting = place(parts, sheet, spacing, engine=nest_engine, time_limit=nest_time, seed=seed)
     table = hinges.hinge_table(layout, nesting)
     return StripJob(layout, nesting, table, summary(layout, nesting, per_strip), per_strip)
 
@@ -155,6 +164,17 @@ def _write_sheet(
         dxf.write_png(folder.path(f"{base}.png"), placed, sh.width, sh.height, colors, label)
 
 
+def write_picture(job: StripJob, path: str | os.PathLike[str], title: str = "mesh") -> Path:
+    """``strips3d.png``: the strips standing along the normals as built (Def. 2.1), coloured
+    by family, hinges in black (:func:`fabkit.strip_model.plot_strips`)."""
+    from .strip_model import plot_strips, strip_model
+
+    lay = job.layout
+    model = strip_model(lay.mesh, lay.width)
+    label = f"{title}: {len(lay.strips)} strips, {lay.mesh.n_vertices} hinges"
+    return plot_strips([(model, label)], path)
+
+
 def write_strips(
     job: StripJob,
     out_dir: str | os.PathLike[str],
@@ -177,6 +197,8 @@ def write_strips(
     ) as folder:
         for base, sh in progress(jobs, total=len(jobs), desc="sheets"):
             _write_sheet(folder, base, sh, colors, previews, not job.per_strip)
+        if previews:
+            write_picture(job, folder.path("strips3d.png"), title)
         hinges.write_json(folder.path("hinges.json"), job.hinge_table)
         folder.write_json("assembly.json", job.assembly, indent=1)
         folder.write_text("assembly.md", md)
@@ -197,6 +219,9 @@ def export_strips(
     split: bool = True,
     force: bool = False,
     tol: float = 1e-6,
+    nest_engine: str = "auto",
+    nest_time: float = EXPORT_TIME,
+    seed: int = 0,
     colors: dict[str, tuple[int, int]] | None = None,
     previews: bool = True,
     source: str | os.PathLike[str] | None = None,
@@ -219,6 +244,9 @@ def export_strips(
         split=split,
         force=force,
         tol=tol,
+        nest_engine=nest_engine,
+        nest_time=nest_time,
+        seed=seed,
     )
     files = write_strips(job, out_dir, colors=colors, previews=previews, source=source)
     a = job.assembly

@@ -12,6 +12,7 @@ from solver.command import add_quiet, check_out_dir
 from solver.errors import UnitError
 
 from ..errors import FabricationError
+from ..nesting import ENGINES, EXPORT_TIME
 from ..strips import HINGE_STYLES, Options
 
 log = logging.getLogger(__name__)
@@ -118,6 +119,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-labels", action="store_true", help="no engraved labels")
     p.add_argument("--no-preview", action="store_true", help="no SVG/PNG previews")
     p.add_argument(
+        "--nest",
+        choices=ENGINES,
+        default="auto",
+        help="nesting engine: auto (default: shelf, then rectangle bin packing, then spyrrow "
+        "polygon packing until one reaches the area bound), shelf, rect or spyrrow",
+    )
+    p.add_argument(
+        "--nest-time",
+        type=float,
+        metavar="SECONDS",
+        default=EXPORT_TIME,
+        help=f"time budget of the spyrrow nester, s (default {EXPORT_TIME:g})",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the spyrrow nester (default 0; same bytes)"
+    )
+    p.add_argument(
         "--colors",
         help="layer colours LAYER=ACI:RRGGBB,... (default CUT=1:ff0000,SCORE=5:0000ff,"
         "ENGRAVE=7:000000)",
@@ -148,6 +166,9 @@ def run(args: argparse.Namespace) -> int:
             split=not args.no_split,
             force=args.force,
             tol=args.tol,
+            nest_engine=args.nest,
+            nest_time=args.nest_time,
+            seed=args.seed,
             colors=colors,
             previews=not args.no_preview,
             source=args.mesh,

@@ -210,7 +210,7 @@ def test_failure_while_writing_leaves_the_directory_as_it_was(
 
     def failing(*a, **k):  # type: ignore[no-untyped-def]
         calls["n"] += 1
-        if calls["n"] == 2:
+        if calls["n"] == 1:  # the demo fits one sheet now: fail its only PNG
             raise OSError(28, "No space left on device")
         return real(*a, **k)
 
