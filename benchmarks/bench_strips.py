@@ -1,6 +1,11 @@
 """Benchmark: strip export, run by hand: ``python benchmarks/bench_strips.py``.
 
-Target: a 10,000-node mesh exported in <= 20 s (``fabkit export strips`` with the
+First a nesting table (issue 14): sheets, usage and time of the shelf nester and
+of the export's ``auto`` nesting, same run, with their time ratio, for the demo,
+the brick-wall hex, the diagonal hex and the 10,000-node demo mesh.
+
+Target: a 10,000-node mesh exported in <= 20 s (issue 14: <= 60 s with nesting)
+(``fabkit export strips`` with the
 default options: score hinges, labels, 600 x 400 mm sheets, DXF + SVG + PNG per
 sheet, hinges.json, assembly.json/.md). Meshes: ``solver.demo_mesh(n, n)``, an
 offset K-net with circular collapse (l = 20 mm, R = 538 mm), and
@@ -20,7 +25,7 @@ from pathlib import Path
 import solver
 from fabkit import dxf, hinges
 from fabkit.features import check_options
-from fabkit.nesting import place
+from fabkit.nesting import EXPORT_TIME, place
 from fabkit.parts import make_parts
 from fabkit.strip_export import export_strips
 from fabkit.strips import Options, flatten
@@ -64,13 +69,48 @@ def stages(mesh: solver.CMesh, opt: Options, out: Path) -> dict[str, float]:
     }
 
 
+def nesting_table(sizes: list[int], nest_time: float) -> None:
+    """Sheets, usage and time of today's shelf nester vs the export's nesting (``auto``
+    with ``--nest-time``) in the same run, on the examples of issue 14."""
+    meshes = [
+        ("demo", solver.demo_mesh()),
+        ("brick-wall hex", solver.brickwall(solver.demo_mesh())),
+        ("diagonal hex", solver.diagonal_hex_cmesh(solver.demo_mesh(), zero_torsion=True).mesh),
+    ]
+    meshes += [(f"demo {n}x{n}", solver.demo_mesh(n, n)) for n in sizes]
+    print(
+        f"{'mesh':>16} {'parts':>5} {'bound':>5} | {'shelf':>5} {'usage%':>6} {'time s':>6} | "
+        f"{'auto':>5} {'usage%':>6} {'time s':>6} {'engine':>8} | {'time ratio':>10}"
+    )
+    for name, mesh in meshes:
+        lay = flatten(mesh, solver.check(mesh), Options())
+        check_options(lay)
+        parts = make_parts(lay, (600.0, 400.0), 5.0)
+        t0 = time.perf_counter()
+        a = place(parts, engine="shelf")
+        t1 = time.perf_counter()
+        b = place(parts, engine="auto", time_limit=nest_time)
+        t2 = time.perf_counter()
+        sa, sb = a.summary(), b.summary()
+        print(
+            f"{name:>16} {len(parts):>5} {sb['area_bound_sheets']:>5} | {sa['sheets']:>5} "
+            f"{sa['usage']:>6.1f} {t1 - t0:>6.2f} | {sb['sheets']:>5} {sb['usage']:>6.1f} "
+            f"{t2 - t1:>6.2f} {b.engine:>8} | {(t2 - t1) / (t1 - t0):>9.1f}x"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[20, 50, 100])
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--hinge", default="score", choices=["hole", "slot", "score"])
+    ap.add_argument("--nesting-only", action="store_true", help="only the nesting table")
+    ap.add_argument("--nest-time", type=float, default=EXPORT_TIME, help="spyrrow budget, s")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    nesting_table([n for n in args.sizes if n >= 100] or [100], args.nest_time)
+    if args.nesting_only:
+        return
     opt = Options(hinge=args.hinge)
     print(
         f"{'mesh':>14} {'nodes':>6} {'strips':>6} {'pieces':>6} {'sheets':>6} {'labels':>7} "
@@ -102,7 +142,7 @@ def main() -> None:
                 f"{best['hinges']:>7.2f} {best['dxf']:>6.2f} {best['previews']:>6.2f} "
                 f"{total:>8.2f}"
             )
-    print("target: 10,000 nodes (100x100) exported in <= 20 s")
+    print("target: 10,000 nodes (100x100) exported in <= 20 s (<= 60 s with nesting, issue 14)")
 
 
 if __name__ == "__main__":

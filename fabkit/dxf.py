@@ -315,6 +315,12 @@ def build_document(
     extents = extents or limits
     limits = limits or extents
     if extents is not None and limits is not None:
+        # ezdxf copies the header's extents and limits from the modelspace layout on write
+        msp = doc.modelspace()
+        msp.dxf.extmin = (extents[0], extents[1], 0.0)
+        msp.dxf.extmax = (extents[2], extents[3], 0.0)
+        msp.dxf.limmin = (limits[0], limits[1])
+        msp.dxf.limmax = (limits[2], limits[3])
         doc.header["$EXTMIN"] = (extents[0], extents[1], 0.0)
         doc.header["$EXTMAX"] = (extents[2], extents[3], 0.0)
         doc.header["$LIMMIN"] = (limits[0], limits[1])

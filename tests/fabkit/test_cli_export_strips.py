@@ -60,13 +60,14 @@ def test_export_strips_writes_everything(meshes: dict[str, Path], tmp_path: Path
     assert rc == 0
     assert "strips" in capsys.readouterr().out
     names = {p.name for p in out.iterdir()}
-    assert {"hinges.json", "assembly.json", "assembly.md"} <= names
+    assert {"hinges.json", "assembly.json", "assembly.md", "strips3d.png"} <= names
     n = len([x for x in names if x.endswith(".dxf")])
     assert n >= 1 and all(
         f"sheet-{i:03d}.{e}" in names for i in range(1, n + 1) for e in ("svg", "png")
     )
     a = json.loads((out / "assembly.json").read_text())
-    assert a["strips"] == 32 and a["sheet_count"] == n
+    assert a["strips"] == 32 and a["sheet_count"] == n == 1  # two sheets before issue 14
+    assert a["nesting"]["engine"] == "rect" and a["nesting"]["sheets"] == 1
     assert a["options"]["width"] == 9.0 and a["options"]["spacing"] == 4.0
     assert a["hinges_by_type"] == {"hole": 240}
     assert a["pieces"] == 32  # nothing split on 600 x 400
@@ -177,7 +178,10 @@ def test_demo_stage(tmp_path: Path) -> None:
     lines = demo_stage(tmp_path, solver.demo_mesh())
     assert any("station spacing" in ln for ln in lines)
     assert (tmp_path / "strips" / "assembly.md").exists()
-    assert list((tmp_path / "strips").glob("sheet-*.dxf"))
+    assert [p.name for p in (tmp_path / "strips").glob("sheet-*.dxf")] == ["sheet-001.dxf"]
+    assert (tmp_path / "strips" / "strips3d.png").exists()
+    assert any("strips3d.png" in ln for ln in lines)
+    assert any("1 sheet(s)" in ln and "nested by rect" in ln for ln in lines)
 
 
 def test_mesh_in_metres_is_cut_in_millimetres(tmp_path: Path) -> None:
@@ -222,3 +226,60 @@ def test_failure_while_writing_leaves_the_directory_as_it_was(
     calls["n"] = 0
     assert main(["export", "strips", str(meshes["demo"]), "-o", str(fresh), "-q"]) == 2
     assert not fresh.exists()
+
+
+# ------------------------------------------------------- issue 14: nesting, defects
+@pytest.fixture(scope="module")
+def diag_export(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("diag")
+    mesh = d / "diag.cmesh.json"
+    assert main(["generate", "diagonal-hex", "-o", str(mesh), "-q"]) == 0
+    assert main(["export", "strips", str(mesh), "-o", str(d / "out"), "-q"]) == 0
+    return d
+
+
+def test_diagonal_hex_on_one_sheet_by_spyrrow(diag_export: Path) -> None:
+    """The diagonal hex (two sheets at 12.4 % before) fits one sheet: its bounding boxes
+    do not (the rectangle packers need two), spyrrow's polygons do."""
+    from shapely.geometry import Polygon
+
+    ezdxf = pytest.importorskip("ezdxf")
+    from ezdxf import path as epath
+
+    out = diag_export / "out"
+    a = json.loads((out / "assembly.json").read_text())
+    assert a["sheet_count"] == 1
+    assert a["nesting"]["engine"] == "spyrrow"
+    assert a["nesting"]["tried"] == ["shelf", "rect", "spyrrow"]
+    assert a["nesting"]["usage"] == pytest.approx(2 * 12.41, abs=0.01)
+    assert a["nesting"]["seed"] == 0 and a["nesting"]["time_limit_s"] == 20.0
+    # the parts as written: at least the spacing apart and inside the sheet minus border
+    msp = ezdxf.readfile(out / "sheet-001.dxf").modelspace()
+    polys = [
+        Polygon([(v.x, v.y) for v in epath.make_path(e).flattening(0.005)])
+        for e in msp.query("LWPOLYLINE[layer=='CUT']")
+    ]
+    assert len(polys) == 23
+    for i, p in enumerate(polys):
+        x0, y0, x1, y1 = p.bounds
+        assert x0 >= 5 - 1e-6 and y0 >= 5 - 1e-6 and x1 <= 595 + 1e-6 and y1 <= 395 + 1e-6
+        for q in polys[i + 1 :]:
+            assert p.distance(q) >= 5 - 0.01
+
+
+def test_diagonal_hex_assembly_states_the_collapse_radius(diag_export: Path) -> None:
+    md = (diag_export / "out" / "assembly.md").read_text()
+    a = json.loads((diag_export / "out" / "assembly.json").read_text())
+    R = a["wider_sense"]["radius"]
+    assert R == pytest.approx(671.71, abs=0.01)
+    assert f"| collapse radius R | {R:.3f} mm (the strips are arcs" in md
+    assert "infinite" not in md
+
+
+@pytest.mark.slow
+def test_spyrrow_export_is_byte_identical_on_rerun(diag_export: Path) -> None:
+    mesh = diag_export / "diag.cmesh.json"
+    again = diag_export / "again"
+    assert main(["export", "strips", str(mesh), "-o", str(again), "-q"]) == 0
+    for f in sorted((diag_export / "out").iterdir()):
+        assert (again / f.name).read_bytes() == f.read_bytes(), f.name

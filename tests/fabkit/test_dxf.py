@@ -295,3 +295,143 @@ def test_total_cut_length_matches_the_dxf(demo_holes: tuple[Path, ExportResult])
                 total += c
         total += sum(2 * math.pi * c.dxf.radius for c in msp.query("CIRCLE"))
     assert total == pytest.approx(res.assembly["total_cut_length"], rel=1e-7)
+
+
+# ------------------------------------------------- small defects of issue 14
+def test_header_extents_are_the_geometry_and_limits_the_sheet(
+    demo_holes: tuple[Path, ExportResult],
+) -> None:
+    from ezdxf import bbox
+
+    out, res = demo_holes
+    for f, sh in zip(_sheets(out), res.nesting.sheets, strict=True):
+        doc = ezdxf.readfile(f)
+        ext = bbox.extents(doc.modelspace(), fast=False)  # ezdxf's own measure of the entities
+        lo, hi = doc.header["$EXTMIN"], doc.header["$EXTMAX"]
+        assert abs(lo[0]) < 1e19 and abs(hi[0]) < 1e19  # not the +-1e20 placeholder
+        assert np.allclose(
+            [lo[0], lo[1], hi[0], hi[1]],
+            [ext.extmin.x, ext.extmin.y, ext.extmax.x, ext.extmax.y],
+            atol=0.02,
+        )
+        assert tuple(doc.header["$LIMMIN"]) == (0.0, 0.0)
+        assert tuple(doc.header["$LIMMAX"]) == (sh.width, sh.height)  # the sheet, not A3
+        # the parts lie inside the sheet with the spacing
+        assert (
+            lo[0] >= res.nesting.spacing - 1e-6 and hi[1] <= sh.height - res.nesting.spacing + 1e-6
+        )
+
+
+def test_svg_sheet_is_the_page_and_no_path(demo_holes: tuple[Path, ExportResult]) -> None:
+    """The sheet outline is not a shape a laser program would import and cut: the SVG
+    page is the sheet, and every stroked element is a part's geometry."""
+    import xml.etree.ElementTree as ET
+
+    out, res = demo_holes
+    svg = sorted(out.glob("sheet-*.svg"))[0]
+    root = ET.parse(svg).getroot()
+    ns = "{http://www.w3.org/2000/svg}"
+    sh = res.nesting.sheets[0]
+    assert root.get("width") == f"{sh.width:g}mm" and root.get("height") == f"{sh.height:g}mm"
+    assert root.get("viewBox") == f"0 0 {sh.width:g} {sh.height:g}"
+    assert not root.findall(f".//{ns}rect") and not root.findall(f".//{ns}polygon")
+    strokes = {e.get("stroke") for e in root.iter() if e.get("stroke") not in (None, "none")}
+    assert strokes <= {"#" + f"{rgb:06x}" for _, rgb in dxf.DEFAULT_COLORS.values()}
+    # no path runs along the sheet edge (micrometres in the path data)
+    for e in root.iter(f"{ns}path"):
+        nums = [int(x) for x in re.findall(r"-?\d+", e.get("d", ""))]
+        assert 0 not in nums[:2]
+
+
+@pytest.fixture(scope="module")
+def brick_score(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, ExportResult]:
+    out = tmp_path_factory.mktemp("brick_score")
+    return out, _export(out, solver.brickwall(solver.demo_mesh()), options=Options(hinge="score"))
+
+
+def test_hex_labels_keep_their_clearance_from_the_glue_marks(
+    brick_score: tuple[Path, ExportResult],
+) -> None:
+    """Measured with shapely on every part: labels (node ids, names) stay at least
+    0.05 x width from the glue marks (they were 0.03 x width, 0.2-0.3 mm, before)."""
+    from fabkit import contour as G
+    from fabkit.features import LABEL_GLUE_CLEARANCE
+
+    _, res = brick_score
+    w = res.layout.width
+    worst = math.inf
+    for p in res.nesting.parts:
+        k = 2 * p.glue_marks  # glue bands come first in the engraving
+        glue = [Polygon(G.polygon(c, 1e-3)) for c in p.engrave[:k]]
+        text = [Polygon(G.polygon(c, 1e-3)) for c in p.engrave[k:]]
+        assert glue and text
+        for g in glue:
+            for t in text:
+                worst = min(worst, g.distance(t))
+    assert worst >= LABEL_GLUE_CLEARANCE * w - 1e-6
+    # default label height w / 4: 0.06 w from the straight band, less the departure of the
+    # straight labels from the curved band (label length^2 / 2R, about 0.03 mm)
+    assert 0.055 * w <= worst <= 0.06 * w + 1e-6
+
+
+def test_too_tall_hex_labels_are_refused() -> None:
+    with pytest.raises(dxf.FabricationError, match="glue marks"):
+        _export(
+            Path("/nonexistent"),
+            solver.brickwall(solver.demo_mesh()),
+            options=Options(label_height=3.0),
+        )
+
+
+def _dihedral_sign(mesh: solver.CMesh, u: int, v: int, w: int) -> int:
+    """Mountain (+1) when the next strip quad bends away from the face-up side of the
+    previous one: the face-up side of quad (u, v) is t1 x n(v) (station +x, hinge +y)."""
+    V, N = mesh.vertices, np.asarray(mesh.normals)
+    t1, t2 = V[v] - V[u], V[w] - V[v]
+    up = np.cross(t1, N[v])
+    side = float(np.dot(t2, up))
+    if abs(side) <= 1e-9 * float(np.linalg.norm(t1) * np.linalg.norm(t2)):
+        return 0  # the strip runs straight on: no fold
+    return 1 if side < 0 else -1
+
+
+def test_folds_are_mountain_or_valley(brick_score: tuple[Path, ExportResult]) -> None:
+    out, res = brick_score
+    lay = res.layout
+    seen = {0: 0, 1: 0, -1: 0}
+    for p in res.nesting.parts:
+        fs = lay.strips[p.strip]
+        assert len(p.fold) == len(p.score) == len(p.nodes)
+        assert not fs.closed
+        for k, node in enumerate(p.nodes.tolist()):
+            i = int(np.flatnonzero(fs.nodes == node)[0])
+            if i == 0 or i == len(fs.nodes) - 1:
+                assert p.fold[k] == 0
+            else:
+                u, w = int(fs.nodes[i - 1]), int(fs.nodes[i + 1])
+                assert p.fold[k] == _dihedral_sign(lay.mesh, u, node, w)
+            seen[int(p.fold[k])] += 1
+    assert seen[1] > 0 and seen[-1] > 0 and seen[0] > 0
+    # in the DXF: one LINE per score line, on SCORE, MOUNTAIN or VALLEY
+    doc = ezdxf.readfile(_sheets(out)[0])
+    msp = doc.modelspace()
+    n = {lay_: len(msp.query(f"LINE[layer=='{lay_}']")) for lay_ in ("SCORE", "MOUNTAIN", "VALLEY")}
+    assert n == {"SCORE": seen[0], "MOUNTAIN": seen[1], "VALLEY": seen[-1]}
+    assert doc.layers.get("MOUNTAIN").dxf.color == 6 and doc.layers.get("VALLEY").dxf.color == 4
+    svg = sorted(out.glob("sheet-*.svg"))[0].read_text()
+    assert 'class="MOUNTAIN"' in svg and 'class="VALLEY"' in svg and "stroke-dasharray" in svg
+
+
+def test_strips3d_picture_is_written(brick_score: tuple[Path, ExportResult]) -> None:
+    from PIL import Image
+
+    out, res = brick_score
+    img = Image.open(out / "strips3d.png")
+    assert img.width > 300 and img.height > 300
+    px = np.asarray(img.convert("RGB")).reshape(-1, 3)
+    # the three family colours and the black hinges are drawn (shaded: allow a margin)
+    from fabkit.strip_model import FAMILY_RGB
+
+    for rgb in FAMILY_RGB:
+        assert np.any(np.all(np.abs(px.astype(int) - rgb) < 40, axis=1)), rgb
+    assert (out / "strips3d.png") in res.files

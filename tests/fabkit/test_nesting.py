@@ -148,6 +148,8 @@ def test_random_meshes_nest_without_overlap(rows, cols, angle, offset, width, ke
     lay = _layout(mesh, width=width, kerf=kerf)
     ne = N.nest(lay, sheet, 5.0)
     _check_sheets(ne)
+    # never more sheets than the shelf packer
+    assert len(ne.sheets) <= len(N.place(ne.parts, sheet, 5.0, engine="shelf").sheets)
     for p in ne.parts:
         assert G.area(p.outer) > 0
 
@@ -169,3 +171,81 @@ def test_stack_pitch_keeps_the_spacing(kerf: float) -> None:
     a = Polygon(G.polygon(p.outer, 1e-5))
     b = Polygon(G.polygon(p.outer.transformed(0.0, tuple(pitch * e)), 1e-5))
     assert 5.0 - 2e-5 <= a.distance(b) <= 5.1
+
+
+# ---------------------------------------------------------------- engines (issue 14)
+def _parts(mesh: solver.CMesh, **kw: object) -> list[P.Part]:
+    return P.make_parts(_layout(mesh, **kw), (600.0, 400.0), 5.0)
+
+
+@pytest.mark.parametrize(
+    "mesh",
+    [
+        pytest.param(lambda: solver.demo_mesh(), id="demo"),
+        pytest.param(lambda: solver.brickwall(solver.demo_mesh()), id="brickwall-hex"),
+    ],
+)
+def test_examples_fit_one_sheet_with_the_rect_engine(mesh) -> None:  # type: ignore[no-untyped-def]
+    """The demo and the brick-wall hex took two sheets on shelves; their area bound is one
+    sheet and the rectangle bin packer (stacks turned a quarter) reaches it."""
+    parts = _parts(mesh())
+    shelf = N.place(parts, engine="shelf")
+    assert len(shelf.sheets) == 2 and N.sheet_bound(parts, (600.0, 400.0), 5.0) == 1
+    ne = N.place(parts)
+    assert len(ne.sheets) == 1
+    assert ne.engine == "rect" and ne.tried == ("shelf", "rect")
+    assert {p.name for p, _ in ne.sheets[0].parts} == {p.name for p in parts}
+    _check_sheets(ne)
+    s = ne.summary()
+    assert s["engine"] == "rect" and s["sheets"] == 1 and s["area_bound_sheets"] == 1
+    assert s["usage"] == pytest.approx(2 * shelf.summary()["usage"], abs=0.002)
+
+
+def test_auto_keeps_the_shelf_result_when_it_is_at_the_area_bound() -> None:
+    ne = N.place(_parts(solver.knet(10, 6)))
+    assert len(ne.sheets) == 1 and ne.engine == "shelf" and ne.tried == ("shelf",)
+
+
+def test_sheet_bound_is_the_area_over_the_room() -> None:
+    parts = _parts(solver.knet(10, 6))
+    a = sum(G.area(p.outer) for p in parts)
+    assert N.sheet_bound(parts, (600.0, 400.0), 5.0) == 1
+    # a sheet just smaller than the parts' area needs two
+    side = (a / 1.5) ** 0.5
+    assert N.sheet_bound(parts, (side + 10, 1.5 * side + 10), 5.0) == 1
+    assert N.sheet_bound(parts, (side + 10, 0.9 * side + 10), 5.0) == 2
+
+
+def test_rect_engine_turns_items_a_quarter() -> None:
+    """Bin packing places a rectangle turned when only so it fits beside another."""
+    from fabkit.nesting import _Bin
+
+    b = _Bin(100.0, 60.0)
+    b.take(0.0, 0.0, 70.0, 60.0)
+    assert b.best(40.0, 25.0) is None  # 30 wide left
+    assert b.best(25.0, 40.0) is not None
+    assert b.free == [(70.0, 0.0, 30.0, 60.0)]
+
+
+def test_bad_engine_or_time_is_refused() -> None:
+    parts = _parts(solver.knet(5, 4))
+    with pytest.raises(S.FabricationError, match="nesting engine"):
+        N.place(parts, engine="magic")
+    with pytest.raises(S.FabricationError, match="nesting time"):
+        N.place(parts, time_limit=-1.0)
+
+
+def test_spyrrow_is_reproducible_and_valid() -> None:
+    """Two spyrrow runs with one seed give the same placements (one thread, evaluation
+    budget), and the parts keep the spacing inside the sheet."""
+    from fabkit import nesting_spyrrow as NS
+
+    parts = sorted(_parts(solver.demo_mesh()), key=lambda p: G.area(p.outer))[:8]
+    runs = [NS.pack(parts, (300.0, 200.0), 5.0, time_limit=30, seed=3, evaluations=500)]
+    runs.append(NS.pack(parts, (300.0, 200.0), 5.0, time_limit=30, seed=3, evaluations=500))
+    flat = [[(p.name, pl) for sh in r for p, pl in sh] for r in runs]
+    assert flat[0] == flat[1]
+    sheets = [N.Sheet(i + 1, 300.0, 200.0, sh) for i, sh in enumerate(runs[0])]
+    ne = N.Nesting(sheets, {}, parts, 300.0, 200.0, 5.0)
+    assert sum(len(s.parts) for s in sheets) == len(parts)
+    _check_sheets(ne)

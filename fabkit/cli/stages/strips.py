@@ -24,7 +24,9 @@ def stage(out: Path, mesh: CMesh) -> list[str]:
         f"{a['strips']} {a['band']} strips ({a['pieces']} pieces), {a['hinges']} hinges "
         f"({a['options']['hinge']}), width {a['options']['width']:.2f} mm",
         f"station spacing {d.mean():.6f} mm (2R asin(l/2R) = {exact:.6f} mm)",
-        f"{a['sheet_count']} sheets of 600 x 400 mm, usage {a['sheet_usage_percent']:.1f}%, "
+        f"{a['sheet_count']} sheet(s) of 600 x 400 mm, usage {a['sheet_usage_percent']:.1f}%, "
+        f"nested by {a['nesting']['engine']} (area bound {a['nesting']['area_bound_sheets']}), "
         f"cut length {a['total_cut_length'] / 1000:.2f} m",
-        f"files: sheet-*.dxf/svg/png, hinges.json, assembly.json, assembly.md in {out / 'strips'}",
+        f"files: sheet-*.dxf/svg/png, strips3d.png (the strips in 3D along the normals, hinges "
+        f"black, by family), hinges.json, assembly.json, assembly.md in {out / 'strips'}",
     ]
