@@ -45,6 +45,10 @@ DEFAULT_TIME = 0.0
 SPYRROW_TIME = 20.0
 #: the time budget of ``fabkit export strips|hinges`` (``--nest-time``), seconds
 EXPORT_TIME = 20.0
+#: ``auto`` runs spyrrow only when one sheet less needs at most this density (part area
+#: over the room of the sheets): bands with gaps of the spacing seldom pack denser
+#: (spyrrow reached 43 % on the demo, 25 % on the diagonal hex)
+AUTO_DENSITY = 0.5
 #: ``auto`` runs spyrrow only up to this many parts (beyond, its evaluation budget
 #: would not reach a good packing within the time budget of an export)
 AUTO_POLYGON_PARTS = 120
@@ -390,13 +394,41 @@ def _check_items(items: list[_Item], SW: float, SH: float, spacing: float) -> No
             )
 
 
-def _auto_polygons(parts: Sequence[Part], time_limit: float) -> bool:
-    """Whether ``auto`` goes on to spyrrow: only with a time budget and few enough parts."""
+def _run(
+    name: str,
+    items: list[_Item],
+    parts: Sequence[Part],
+    sheet: tuple[float, float],
+    spacing: float,
+    time_limit: float,
+    seed: int,
+) -> list[list[tuple[Part, Placement]]]:
+    """One engine's placements, per sheet."""
+    if name == "shelf":
+        return _shelf(items, sheet[0], sheet[1], spacing)
+    if name == "rect":
+        return _maxrects(items, sheet[0], sheet[1], spacing)
+    from .nesting_spyrrow import pack
+
+    rots = [_orient(p) for p in parts]
+    raw = pack(parts, sheet, spacing, rotations=rots, time_limit=time_limit, seed=seed)
+    return [[(p, Placement(k, x, y, r)) for p, x, y, r in ps] for k, ps in enumerate(raw, 1)]
+
+
+def _auto_polygons(
+    parts: Sequence[Part], time_limit: float, sheets: int, room: tuple[float, float]
+) -> bool:
+    """Whether ``auto`` goes on to spyrrow: only with a time budget, few enough parts,
+    and when saving one of ``sheets`` needs a density of at most :data:`AUTO_DENSITY`."""
     if time_limit <= 0:
         log.info("auto nesting: no time budget for spyrrow (--nest-time)")
         return False
     if len(parts) > AUTO_POLYGON_PARTS:
         log.info("auto nesting: %d parts, more than spyrrow runs on in auto", len(parts))
+        return False
+    need = sum(area(p.outer) for p in parts) / (max(1, sheets - 1) * room[0] * room[1])
+    if need > AUTO_DENSITY:
+        log.info("auto nesting: one sheet less needs a density of %.0f %%", 100 * need)
         return False
     return True
 
@@ -454,18 +486,11 @@ def place(
     for name in ("shelf", "rect", "spyrrow"):
         if engine not in ("auto", name):
             continue
-        if name == "spyrrow" and engine == "auto" and not _auto_polygons(parts, time_limit):
-            break
-        if name == "spyrrow":
-            from .nesting_spyrrow import pack
-
-            budget = time_limit or SPYRROW_TIME
-            left = max(1.0, budget - (time.perf_counter() - t0))
-            result = pack(parts, sheet, spacing, time_limit=left, seed=seed)
-        elif name == "rect":
-            result = _maxrects(items, SW, SH, spacing)
-        else:
-            result = _shelf(items, SW, SH, spacing)
+        if name == "spyrrow" and engine == "auto":
+            if not _auto_polygons(parts, time_limit, len(best or []), (W, H)):
+                break
+        left = max(1.0, (time_limit or SPYRROW_TIME) - (time.perf_counter() - t0))
+        result = _run(name, items, parts, sheet, spacing, left, seed)
         tried.append(name)
         log.debug("nesting engine %s: %d sheets (bound %d)", name, len(result), bound)
         if best is None or len(result) < len(best):

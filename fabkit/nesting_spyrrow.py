@@ -33,7 +33,6 @@ from .contour import bbox, polygon
 from .errors import FabricationError
 
 if TYPE_CHECKING:
-    from .nesting import Placement
     from .parts import Part
 
 log = logging.getLogger(__name__)
@@ -50,13 +49,10 @@ ORIENTATIONS = (0.0, 90.0, 180.0, 270.0)
 _Shape = tuple["Part", float, tuple[float, float], list[tuple[float, float]]]
 
 
-def _shapes(parts: Sequence[Part]) -> dict[str, _Shape]:
-    """Each part turned chord-horizontal, its box corner at the origin, sampled."""
-    from .nesting import _orient
-
+def _shapes(parts: Sequence[Part], rotations: Sequence[float]) -> dict[str, _Shape]:
+    """Each part turned by its rotation, its box corner at the origin, sampled."""
     out: dict[str, _Shape] = {}
-    for p in parts:
-        rot = _orient(p)
+    for p, rot in zip(parts, rotations, strict=True):
         c = p.outer.transformed(rot, (0.0, 0.0))
         x0, y0, _, _ = bbox(c)
         poly = polygon(c, TOL)
@@ -134,15 +130,20 @@ def pack(
     sheet: tuple[float, float],
     spacing: float,
     *,
+    rotations: Sequence[float] | None = None,
     time_limit: float = 20.0,
     seed: int = 0,
     evaluations: int = EVALUATIONS,
-) -> list[list[tuple[Part, Placement]]]:
+) -> list[list[tuple[Part, float, float, float]]]:
     """Place ``parts`` on sheets of ``sheet`` (mm) with spyrrow, ``spacing`` apart and
-    from the border; returns the parts with their placements, per sheet.
+    from the border; returns per sheet the parts with their placement ``(x, y,
+    rotation)``: rotate by ``rotation`` (radians) about the part origin, then shift.
 
-    ``time_limit`` (seconds) is shared by the runs (each gets what is left, at least
-    one second); ``seed`` and ``evaluations`` make the result reproducible.
+    ``rotations`` (radians, default 0) turn each part before spyrrow sees it (the
+    nester turns arc bands chord-horizontal, :func:`fabkit.nesting.place`); spyrrow
+    may add quarter turns. ``time_limit`` (seconds) is shared by the runs (each gets
+    what is left, at least one second); ``seed`` and ``evaluations`` make the result
+    reproducible.
 
     Raises
     ------
@@ -153,20 +154,16 @@ def pack(
         import spyrrow  # noqa: F401
     except ImportError:  # pragma: no cover - spyrrow is a dependency
         raise FabricationError("the spyrrow nesting engine needs `pip install spyrrow`") from None
-    from .nesting import Placement
-
     W, H = sheet[0] - 2 * spacing, sheet[1] - 2 * spacing
-    shapes = _shapes(parts)
+    shapes = _shapes(parts, [0.0] * len(parts) if rotations is None else rotations)
     t_end = time.perf_counter() + time_limit
     remaining = [p.name for p in parts]
-    sheets: list[list[tuple[Part, Placement]]] = []
+    sheets: list[list[tuple[Part, float, float, float]]] = []
     while remaining:
         budget = max(1, math.ceil(t_end - time.perf_counter()))
         placed = _solve(shapes, remaining, H, spacing, budget, seed, evaluations)
         by_col, remaining = _columns(shapes, placed, W, spacing)
         if not by_col:
             raise FabricationError("spyrrow placed no part wholly on a sheet")
-        for j in sorted(by_col):
-            k = len(sheets) + 1
-            sheets.append([(p, Placement(k, x, y, rot)) for p, x, y, rot in by_col[j]])
+        sheets += [by_col[j] for j in sorted(by_col)]
     return sheets

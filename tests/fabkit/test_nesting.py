@@ -241,11 +241,15 @@ def test_spyrrow_is_reproducible_and_valid() -> None:
     from fabkit import nesting_spyrrow as NS
 
     parts = sorted(_parts(solver.demo_mesh()), key=lambda p: G.area(p.outer))[:8]
-    runs = [NS.pack(parts, (300.0, 200.0), 5.0, time_limit=30, seed=3, evaluations=500)]
-    runs.append(NS.pack(parts, (300.0, 200.0), 5.0, time_limit=30, seed=3, evaluations=500))
-    flat = [[(p.name, pl) for sh in r for p, pl in sh] for r in runs]
+    rots = [N._orient(p) for p in parts]
+    kw = {"rotations": rots, "time_limit": 30, "seed": 3, "evaluations": 500}
+    runs = [NS.pack(parts, (300.0, 200.0), 5.0, **kw) for _ in range(2)]  # type: ignore[arg-type]
+    flat = [[(p.name, x, y, a) for sh in run for p, x, y, a in sh] for run in runs]
     assert flat[0] == flat[1]
-    sheets = [N.Sheet(i + 1, 300.0, 200.0, sh) for i, sh in enumerate(runs[0])]
+    sheets = [
+        N.Sheet(i + 1, 300.0, 200.0, [(p, N.Placement(i + 1, x, y, r)) for p, x, y, r in sh])
+        for i, sh in enumerate(runs[0])
+    ]
     ne = N.Nesting(sheets, {}, parts, 300.0, 200.0, 5.0)
     assert sum(len(s.parts) for s in sheets) == len(parts)
     _check_sheets(ne)
