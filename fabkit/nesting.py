@@ -46,9 +46,10 @@ SPYRROW_TIME = 20.0
 #: the time budget of ``fabkit export strips|hinges`` (``--nest-time``), seconds
 EXPORT_TIME = 20.0
 #: ``auto`` runs spyrrow only when one sheet less needs at most this density (part area
-#: over the room of the sheets): bands with gaps of the spacing seldom pack denser
-#: (spyrrow reached 43 % on the demo, 25 % on the diagonal hex)
-AUTO_DENSITY = 0.5
+#: over the room of the sheets). spyrrow is slow here (5-20 s a run) and on strongly
+#: curved bands seldom beats the rectangles above about 30 % (the pipe C-mesh of
+#: notebook 02: 45 % needed, 20 s spent, no sheet saved); the diagonal hex needs 26 %
+AUTO_DENSITY = 0.3
 #: ``auto`` runs spyrrow only up to this many parts (beyond, its evaluation budget
 #: would not reach a good packing within the time budget of an export)
 AUTO_POLYGON_PARTS = 120
