@@ -41,6 +41,7 @@ from .stages import (
     register,
     set_threads,
 )
+from .tolerance import DEFAULT_TOLERANCE, check_tolerance
 
 __all__ = [
     "REPORT_FORMAT",
@@ -78,6 +79,7 @@ def analyze(
     radius: float = 0.3,
     threads: int | None = 1,
     joint_heights: bool = True,
+    tolerance: tuple[float, float] = DEFAULT_TOLERANCE,
 ) -> ScanReport:
     """Analyse a scan of a built model against its design (§6.2).
 
@@ -99,6 +101,9 @@ def analyze(
     threads : Open3D threads (1 makes RANSAC reproducible; None leaves Open3D's default).
     joint_heights : refine the node heights jointly from the whole walls
         (:func:`scans.heights.refine_heights`; ``surface="walls"`` only).
+    tolerance : ``(edge_rel, sphericity_rel)`` relative to l: pass/fail of every edge,
+        star and node (:mod:`scans.tolerance`; default five of the paper's quad
+        standard deviations, §6.2: ``(0.045, 0.03)``); ``ScanReport.tolerance``.
 
     Raises
     ------
@@ -109,6 +114,7 @@ def analyze(
     # the options are checked before anything is read
     check_surface(surface)
     check_fitness(min_fitness)
+    tol = check_tolerance(tolerance)
     set_threads(threads)
     loaded = load(
         scan, design, units=units, surface=surface, width=width, max_points=max_points, seed=seed
@@ -127,4 +133,4 @@ def analyze(
     measured = measure(
         loaded.model, nodes.fit, points=nodes.points, metadata=loaded.as_built_metadata()
     )
-    return report(loaded, reg, nodes, measured, seed=seed)
+    return report(loaded, reg, nodes, measured, seed=seed, tolerance=tol)

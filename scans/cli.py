@@ -4,7 +4,10 @@
 ``scan = "scans.cli:register"`` in the group ``fabkit.commands``, and
 ``fabkit.cli`` calls :func:`register` with its subparsers. Expected failures
 raise :class:`solver.FabkitError` (one line ``error: ...``, exit 2); a scan that
-does not match its design ends with exit code 1 and no files written.
+does not match its design ends with exit code 1 and no files written. ``analyze``
+also exits 1 *after* writing the report when the model is out of tolerance
+(``tolerance.status`` ``"fail"``) or the report's ``status`` is anything but
+``"ok"`` or ``"ambiguous"`` (e.g. ``"mismatch"``).
 """
 
 from __future__ import annotations
@@ -12,13 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import solver
-from solver.command import add_quiet, check_out_dir
+from solver.command import add_quiet, check_out_dir, check_out_file
 from solver.io import OutputError, refuse_inputs
 from solver.units import MM_PER_UNIT
 
 from .errors import RegistrationError
+from .tolerance import DEFAULT_TOLERANCE, parse_tolerance
 
 #: ``--units``: every unit of :mod:`solver.units`; ``analyze`` also detects mm, m or in.
 UNITS = list(MM_PER_UNIT)
@@ -67,8 +72,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="register a scan to its design and report the as-built deviations",
         description="Register SCAN (PLY, PCD, XYZ/CSV, STL, OBJ) to DESIGN, recover the "
         "as-built nodes and write report.json, report.html, nodes.csv, edges.csv and "
-        "as_built.cmesh.json into --out. Exit 0 on success, 1 if the scan does not match the "
-        "design (nothing written), 2 on bad input.",
+        "as_built.cmesh.json into --out, with pass/fail of every edge, star and node against "
+        "--tolerance. Exit 0 on success; 1 if the scan does not match the design (nothing "
+        "written), or, after writing the report, if the model is out of tolerance "
+        "(tolerance.status fail) or the report's status is not ok/ambiguous (e.g. mismatch); "
+        "2 on bad input.",
     )
     a.add_argument("scan", help="scan file")
     a.add_argument("design", help="design C-mesh (.cmesh.json, .obj, .ply), mm")
@@ -86,6 +94,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--min-fitness", type=float, default=0.5, help="registration failure threshold")
     a.add_argument("--estimate-scale", action="store_true", help="estimate a residual scale")
     a.add_argument(
+        "--tolerance",
+        metavar="EDGE_REL,SPHERICITY_REL",
+        default=None,
+        help="pass/fail limits relative to l: an edge fails when |l_e - l|/l > EDGE_REL, a star "
+        "when |d_v - mean d|/l > SPHERICITY_REL, a node when its star or an edge fails; exit 1 "
+        f"if any fails (default {DEFAULT_TOLERANCE[0]:g},{DEFAULT_TOLERANCE[1]:g}: 5 standard "
+        "deviations of the paper's quad model, §6.2)",
+    )
+    a.add_argument(
         "--max-points",
         type=int,
         default=2_000_000,
@@ -98,9 +115,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_simulate(args: argparse.Namespace) -> int:
     from .simulate import scan_targets, simulate, write_scan
 
-    design = solver.read(args.design)
     out, truth = scan_targets(args.out, args.truth)
-    refuse_inputs([out, truth], [args.design], OutputError)  # before the simulation runs
+    # before any work (even reading the design): no folder, no input, a writable place
+    for target in (out, truth):
+        _check_out(target, (args.design,))
+    design = solver.read(args.design)
+    refuse_inputs([out, truth], [args.design], OutputError)  # the same file by another name
     sim = simulate(
         design,
         seed=args.seed,
@@ -127,6 +147,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     from .analysis import analyze
     from .report import dumps
 
+    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else parse_tolerance(args.tolerance)
     check_out_dir(args.out, (args.scan, args.design))  # before the analysis runs
     try:
         rep = analyze(
@@ -139,6 +160,7 @@ def run_analyze(args: argparse.Namespace) -> int:
             min_fitness=args.min_fitness,
             estimate_scale=args.estimate_scale,
             max_points=args.max_points,
+            tolerance=tolerance,
         )
     except RegistrationError as exc:
         if args.json:
@@ -163,4 +185,39 @@ def run_analyze(args: argparse.Namespace) -> int:
         for w in r["warnings"]:
             print(f"warning: {w}", file=sys.stderr)
         print(f"wrote {', '.join(str(f) for f in files)}")
-    return 0
+    return _exit_status(args.scan, r)
+
+
+#: Report statuses that end ``scan analyze`` with exit 0 (any other: 1, after writing).
+GOOD_STATUS = ("ok", "ambiguous")
+
+
+def _exit_status(scan: str, r: dict[str, object]) -> int:
+    """1 (with one line on stderr) when the report's status is not ok/ambiguous or the
+    model is out of tolerance; else 0. The report is already written."""
+    code = 0
+    status = r["status"]
+    if status not in GOOD_STATUS:
+        print(f"error: {scan}: status {status} (report written)", file=sys.stderr)
+        code = 1
+    tol = r.get("tolerance")
+    if isinstance(tol, dict) and tol["status"] == "fail":
+        f = tol["failing"]
+        print(
+            f"out of tolerance: {scan}: {len(f['edges'])} edges, {len(f['nodes'])} nodes, "
+            f"{len(f['stars'])} stars fail (edge_rel {tol['edge_rel']:g}, sphericity_rel "
+            f"{tol['sphericity_rel']:g}); see report.html",
+            file=sys.stderr,
+        )
+        code = 1
+    return code
+
+
+def _check_out(path: Path, inputs: tuple[str, ...]) -> None:
+    """:func:`solver.command.check_out_file` where the folder exists; a folder that does not
+    exist yet is created on writing, so then its nearest existing ancestor must be writable."""
+    if path.parent.exists() or not str(path.parent):
+        check_out_file(path, inputs)
+    else:
+        check_out_dir(path.parent, inputs)
+        refuse_inputs([path], inputs, OutputError)

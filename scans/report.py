@@ -7,16 +7,13 @@
 ``as_built.cmesh.json``) at once through :class:`solver.io.OutputFolder`: all of
 them or none, never over an input.
 
-Pictures are drawn with matplotlib (Agg) and embedded as base64 PNGs, so the
-HTML file stands alone (no Open3D renderer: it needs EGL, REFERENCE.md).
+The page itself (tables, pictures, the inline table sorter) is
+:mod:`scans.report_html`.
 """
 
 from __future__ import annotations
 
-import base64
 import csv
-import html
-import io
 import json
 import math
 import os
@@ -34,8 +31,10 @@ from solver.io import OutputError, OutputFolder, atomic_write
 from .asbuilt import AsBuiltMetrics
 from .nodes import NodeFit
 from .register import Registration
+from .report_html import render_html
 from .sections import edge_table, node_table, report_dict
 from .stages import LoadedScan, RecoveredNodes
+from .tolerance import DEFAULT_TOLERANCE, ToleranceResult, evaluate
 
 FloatArray = NDArray[np.float64]
 
@@ -59,6 +58,8 @@ class ScanReport:
     scan_points : (k, 3) float64 the registered scan points (design frame, mm).
     scan_colors : (k, 3) float64 their colours, or None.
     sphericity_rel : (s,) float64 the measured stars' diameters / l.
+    tolerance : ToleranceResult or None, pass/fail of every edge, star and node
+        (:mod:`scans.tolerance`; ``report.json``'s ``tolerance``).
     """
 
     report: dict[str, Any]
@@ -71,6 +72,7 @@ class ScanReport:
     scan_points: FloatArray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
     scan_colors: FloatArray | None = field(repr=False, default=None)
     sphericity_rel: FloatArray = field(repr=False, default_factory=lambda: np.zeros(0))
+    tolerance: ToleranceResult | None = field(repr=False, default=None)
 
     @property
     def status(self) -> str:
@@ -135,20 +137,59 @@ def report(
     measured: AsBuiltMetrics,
     *,
     seed: int = 0,
+    tolerance: tuple[float, float] = DEFAULT_TOLERANCE,
 ) -> ScanReport:
-    """Stage 5: the report of the stages before (``seed`` is the analysis' seed, reported)."""
+    """Stage 5: the report of the stages before (``seed`` is the analysis' seed, reported).
+
+    ``tolerance`` is ``(edge_rel, sphericity_rel)`` relative to l: every edge, star and
+    node is passed or failed against it (:func:`scans.tolerance.evaluate`).
+    """
+    tol = evaluate(loaded.model.mesh, measured, tolerance)
+    nodes_csv = node_table(recovered.fit, measured)
+    edges_csv = edge_table(loaded.model.mesh, measured)
+    d = report_dict(loaded, registration, recovered, measured, seed, tolerance=tol.to_dict())
+    d["columns"] = csv_units({"nodes.csv": nodes_csv, "edges.csv": edges_csv})
     return ScanReport(
-        report_dict(loaded, registration, recovered, measured, seed),
+        d,
         loaded.model.mesh,
         measured.as_built,
         recovered.fit,
-        node_table(recovered.fit, measured),
-        edge_table(loaded.model.mesh, measured),
+        nodes_csv,
+        edges_csv,
         measured.distances,
         recovered.points,
         loaded.colors,
         measured.sphericity_rel,
+        tol,
     )
+
+
+#: The unit of each CSV column (``report.json``'s ``columns``); the column names stay
+#: those of earlier versions. Lengths are mm; ``*_rel`` relative to a length.
+COLUMN_UNITS = {
+    "node": "id", "edge": "id", "v0": "node id", "v1": "node id",
+    "found": "0/1", "uncertain": "0/1", "confidence": "0-1 (a ranking)",
+    "walls": "count", "points": "count",
+    "x": "mm", "y": "mm", "z": "mm", "design_x": "mm", "design_y": "mm", "design_z": "mm",
+    "nx": "unit vector", "ny": "unit vector", "nz": "unit vector",
+    "displacement": "mm", "displacement_normal": "mm", "residual": "mm",
+    "extent": "relative to the design strip width",
+    "length": "mm", "design_length": "mm",
+    "dev_rel": "relative to design_length", "dev_mean_rel": "relative to l (as-built mean)",
+    "reason": "text",
+}  # fmt: skip
+
+
+def column_unit(name: str) -> str | None:
+    """The unit of a CSV column (``sigma_*``: mm), or None when unknown."""
+    if name in COLUMN_UNITS:
+        return COLUMN_UNITS[name]
+    return "mm" if name.startswith("sigma_") else None
+
+
+def csv_units(tables: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, str | None]]:
+    """``{file: {column: unit}}`` of the CSV files (``report.json``'s ``columns``)."""
+    return {f: {c: column_unit(c) for c in (rows[0] if rows else {})} for f, rows in tables.items()}
 
 
 def clean_json(x: Any) -> Any:
@@ -197,183 +238,9 @@ def write_all(rep: ScanReport, out: Path, inputs: tuple[Path, ...] = ()) -> list
     return [out / name for name in OUTPUTS]
 
 
-def _png(fig: Any) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-def _frame(V: FloatArray) -> tuple[FloatArray, FloatArray]:
-    c = V.mean(axis=0)
-    _, _, vt = np.linalg.svd(V - c, full_matrices=False)
-    return c, vt[:2]
-
-
-def figures(rep: ScanReport) -> list[tuple[str, str]]:
-    """(caption, base64 PNG) pairs: histograms, deviation maps and the registered scan."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-
-    out = [("Histograms of the as-built deviations", _histograms(rep))]
-    c, axes = _frame(rep.design.vertices)
-    out.append(
-        ("Deviation maps on the design (projected on its best-fit plane)", _maps(rep, c, axes))
-    )
-    if len(rep.scan_points):
-        out.append(("Registration", _registration_picture(rep, c, axes)))
-    return out
-
-
-def _histograms(rep: ScanReport) -> str:
-    import matplotlib.pyplot as plt
-
-    r = rep.report
-    m = rep.metrics_arrays()
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.2))
-    ax[0].hist(m["edge_dev_rel"], bins=40, color="#4477aa")
-    ax[0].set_title(f"edge length (l - mean)/mean, std {r['edge_length']['std_rel']:.2e}")
-    ax[1].hist(m["sphericity_rel"], bins=40, color="#228833")
-    ax[1].set_title(f"sphericity / l, std {r['sphericity']['std_rel']:.2e}")
-    d = rep.distances
-    lim = float(np.quantile(np.abs(d), 0.99)) if len(d) else 1.0
-    ax[2].hist(np.clip(d, -lim, lim), bins=60, color="#aa3377")
-    ax[2].set_title(f"scan-to-design distance (mm), rms {r['distance']['rms']:.3g}")
-    return _png(fig)
-
-
-def _maps(rep: ScanReport, c: FloatArray, ax2: FloatArray) -> str:
-    """Edge-length deviations and node displacements on the design's best-fit plane."""
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-
-    XY: Any = (rep.design.vertices - c) @ ax2.T  # matplotlib's stubs want sequences
-    E = rep.design.edges
-    dev = np.array([row["dev_rel"] for row in rep.edge_table])
-    ok = np.isfinite(dev)
-    fig, axs = plt.subplots(1, 2, figsize=(13, 5.5))
-    vmax = float(np.nanmax(np.abs(dev))) if ok.any() else 1.0
-    lc = LineCollection(XY[E[ok]], array=dev[ok], cmap="coolwarm", linewidths=2.2)
-    lc.set_clim(-vmax, vmax)
-    axs[0].add_collection(lc)
-    axs[0].plot(*XY[E[~ok]].transpose(2, 0, 1).reshape(2, -1), color="#bbbbbb", lw=0.5)
-    fig.colorbar(lc, ax=axs[0], label="edge (l_built - l_design) / l_design")
-    axs[0].set_title("edge length vs design")
-    nt = rep.node_table
-    found = np.array([row["found"] for row in nt], dtype=bool)
-    disp = np.array([row["displacement"] for row in nt])
-    axs[1].add_collection(LineCollection(XY[E], colors="#cccccc", linewidths=0.6))
-    sc = axs[1].scatter(XY[found, 0], XY[found, 1], c=disp[found], cmap="viridis", s=18)
-    axs[1].scatter(XY[~found, 0], XY[~found, 1], marker="x", color="red", s=30, label="missing")
-    fig.colorbar(sc, ax=axs[1], label="node displacement (mm)")
-    axs[1].set_title("node displacement vs design (x: missing)")
-    if (~found).any():
-        axs[1].legend(loc="lower right")
-    for a in axs:
-        a.set_aspect("equal")
-        a.autoscale_view()
-        a.set_xticks([])
-        a.set_yticks([])
-    return _png(fig)
-
-
-def _registration_picture(rep: ScanReport, c: FloatArray, ax2: FloatArray) -> str:
-    """The registered scan (its colours, at most 40 000 points) over the design."""
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-
-    XY: Any = (rep.design.vertices - c) @ ax2.T  # matplotlib's stubs want sequences
-    E = rep.design.edges
-    P = rep.scan_points
-    sel = np.random.default_rng(0).choice(len(P), min(len(P), 40_000), replace=False)
-    Q = (P[sel] - c) @ ax2.T
-    fig, a = plt.subplots(figsize=(6.5, 5.5))
-    col = rep.scan_colors[sel] if rep.scan_colors is not None else "#555555"
-    a.scatter(Q[:, 0], Q[:, 1], s=0.3, c=col)
-    a.add_collection(LineCollection(XY[E], colors="#dd3333", linewidths=0.5))
-    a.set_aspect("equal")
-    a.set_title("registered scan (scan colours) and the design (red)")
-    a.set_xticks([])
-    a.set_yticks([])
-    return _png(fig)
-
-
-def _kv_table(d: dict[str, Any]) -> str:
-    rows = []
-    for k, v in d.items():
-        if isinstance(v, float):
-            v = f"{v:.6g}"
-        rows.append(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>")
-    return "<table>" + "".join(rows) + "</table>"
-
-
 def write_html(rep: ScanReport, path: Path) -> Path:
     """Write the self-contained HTML report to ``path`` (atomically)."""
     page = render_html(rep)
     with atomic_write(path) as fh:
         fh.write(page)
     return path
-
-
-def render_html(rep: ScanReport) -> str:
-    """The report page as one string (embedded PNGs)."""
-    r = rep.report
-    figs = figures(rep)
-    reg = r["registration"]
-    parts = [
-        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>fabkit scan report</title>",
-        "<style>body{font-family:sans-serif;margin:2em;max-width:1300px}"
-        "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #ccc;"
-        "padding:2px 6px;text-align:right;font-size:12px}th{background:#f4f4f4}"
-        ".warn{color:#a60}</style></head><body>",
-        "<h1>Scan analysis</h1>",
-        f"<p>scan <code>{html.escape(r['scan']['path'])}</code> against design "
-        f"<code>{html.escape(r['design']['path'])}</code>; status <b>{r['status']}</b>; "
-        f"all lengths in {r['units']} (scan units {r['scan_units']['name']}, "
-        f"{r['scan_units']['mode']}).</p>",
-    ]
-    for w in r["warnings"]:
-        parts.append(f"<p class='warn'>warning: {html.escape(w)}</p>")
-    parts.append("<h2>Summary</h2>")
-    summary = {
-        "nodes found": f"{r['nodes']['found']} / {r['nodes']['total']}",
-        "edge length mean": r["edge_length"]["mean"],
-        "edge length std / l": r["edge_length"]["std_rel"],
-        "edge length max dev / l": r["edge_length"]["max_dev_rel"],
-        "sphericity mean / l": r["sphericity"]["mean_rel"],
-        "sphericity std / l": r["sphericity"]["std_rel"],
-        "sphericity max / l": r["sphericity"]["max_rel"],
-        "angle std (deg)": r["angle"]["std_deg"],
-        "node displacement rms": r["nodes"]["displacement"]["rms"],
-        "distance mean / rms / p95 / max": (
-            f"{r['distance']['mean']:.4g} / {r['distance']['rms']:.4g} / "
-            f"{r['distance']['p95']:.4g} / {r['distance']['max']:.4g}"
-        ),
-        "registration fitness / rmse / scale": (
-            f"{reg['fitness']:.4f} / {reg['rmse']:.4g} / {reg['scale']:.6g}"
-        ),
-        "coverage / ambiguity": f"{reg['coverage']:.3f} / {reg['ambiguity']:.3f}",
-    }
-    parts.append(_kv_table(summary))
-    for cap, png in figs:
-        parts.append(f"<h2>{html.escape(cap)}</h2><img src='data:image/png;base64,{png}'>")
-    parts.append("<h2>Nodes</h2><table><tr>")
-    cols = ["node", "found", "confidence", "walls", "points", "displacement",
-            "displacement_normal", "residual", "extent", "reason"]  # fmt: skip
-    parts.append("".join(f"<th>{c}</th>" for c in cols) + "</tr>")
-    for row in rep.node_table:
-        cells = []
-        for c in cols:
-            v = row[c]
-            txt = (
-                ""
-                if isinstance(v, float) and not math.isfinite(v)
-                else (f"{v:.4g}" if isinstance(v, float) else str(v))
-            )
-            cells.append(f"<td>{html.escape(txt)}</td>")
-        parts.append("<tr>" + "".join(cells) + "</tr>")
-    parts.append("</table></body></html>\n")
-    return "".join(parts)

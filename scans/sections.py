@@ -189,8 +189,13 @@ def report_dict(
     recovered: RecoveredNodes,
     measured: AsBuiltMetrics,
     seed: int,
+    tolerance: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The whole of ``report.json`` (before NaN becomes null), in the file's key order."""
+    """The whole of ``report.json`` (before NaN becomes null), in the file's key order.
+
+    ``tolerance`` is the ``tolerance`` section
+    (:meth:`scans.tolerance.ToleranceResult.to_dict`), placed after ``distance``.
+    """
     status, warnings = status_and_warnings(reg, recovered.fit.found)
     return {
         "format": REPORT_FORMAT,
@@ -206,6 +211,7 @@ def report_dict(
         "nodes": nodes_section(recovered, measured),
         **metrics_sections(measured),
         "distance": distance_section(measured.distances),
+        **({} if tolerance is None else {"tolerance": tolerance}),
         "metrics": measured.metrics.to_dict(),
     }
 

@@ -188,7 +188,7 @@ def test_report_puts_the_stage_results_together(small_quad_stages):
     assert list(r) == [
         "format", "version", "status", "warnings", "units", "scan_units", "scan", "design",
         "seed", "registration", "nodes", "edge_length", "sphericity", "angle", "radius",
-        "edges", "comparison", "distance", "metrics",
+        "edges", "comparison", "distance", "tolerance", "metrics", "columns",
     ]  # fmt: skip
     fit = s.nodes.fit
     assert (
