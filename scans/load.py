@@ -218,7 +218,7 @@ def _colors_from(cols: dict[str, FloatArray]) -> FloatArray | None:
     if names is None:
         return None
     C = np.column_stack([cols[k] for k in names]).astype(np.float64)
-    return C / 255.0 if C.max(initial=0.0) > 1.0 else C
+    return np.clip(np.nan_to_num(C / 255.0 if np.nanmax(C, initial=0.0) > 1.0 else C), 0, 1)
 
 
 def _normals_from(cols: dict[str, FloatArray]) -> FloatArray | None:
