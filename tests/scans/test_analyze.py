@@ -352,3 +352,76 @@ def test_demo_stage_matches_the_truth(tmp_path):
     for v in cmp.values():
         assert _within(v["measured"], v["truth"])
     assert any("units detected m" in ln for ln in lines)
+
+
+# ----------------------------------------------------------------- tolerance (#14)
+def _perturbed_as_built(design: solver.CMesh) -> tuple[solver.CMesh, list[int], list[int]]:
+    """``design`` with three nodes moved 0.1 l along one of their edges (edge lengths) and
+    two moved 0.08 l along their normal (sphericity): an as-built model with known deviations."""
+    V = design.vertices.copy()
+    N = mesh_normals(design)
+    E = design.edges
+    lbar = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+    iv = design.interior_vertices
+    along = [int(iv[k]) for k in (5, 40, 70)]
+    for v in along:
+        w = int(design.stars[v][0])
+        V[v] += 0.1 * lbar * (V[w] - V[v]) / np.linalg.norm(V[w] - V[v])
+    normal = [int(iv[k]) for k in (20, 55)]
+    for v in normal:
+        V[v] += 0.08 * lbar * N[v]
+    return design.with_vertices(V), along, normal
+
+
+def test_tolerance_names_exactly_the_items_perturbed_beyond_it(tmp_path):
+    """A simulated scan of an as-built model with known perturbations: the failing edges,
+    stars and nodes are exactly those whose true deviation exceeds the tolerance."""
+    design = solver.demo_mesh(rows=12, cols=10)
+    built, along, normal = _perturbed_as_built(design)
+    sim = simulate(built, seed=4, points=100_000, holes=0, edge_std=0.0, sphericity_std=0.0)
+    path = tmp_path / "scan.ply"
+    write_ply_points(path, sim.points)
+    tol = (0.05, 0.02)
+    rep = analyze(path, design, seed=0, tolerance=tol)
+    t = rep.tolerance
+    assert t is not None and (t.edge_rel, t.sphericity_rel) == tol
+    # the truth, from the as-built geometry over the measured edges and stars
+    V, E = built.vertices, design.edges
+    lengths = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+    lbar = lengths[t.edges].mean()
+    edge_dev = np.abs(lengths[t.edges] - lbar) / lbar
+    truth_sph = solver.check(built.with_normals(mesh_normals(built)))
+    iv = design.interior_vertices
+    sph = np.asarray(truth_sph.sphericity_rel)[np.searchsorted(iv, t.stars)]
+    star_dev = np.abs(sph - sph.mean())
+    assert np.all((edge_dev > 1.2 * tol[0]) | (edge_dev < 0.8 * tol[0]))  # clear margins
+    assert np.all((star_dev > 1.2 * tol[1]) | (star_dev < 0.8 * tol[1]))
+    want_edges = np.sort(t.edges[edge_dev > tol[0]])
+    want_stars = np.sort(t.stars[star_dev > tol[1]])
+    assert len(want_edges) >= 3 and np.isin(E[want_edges], along).any(axis=1).all()
+    # the moved nodes' stars fail, and the stars of their neighbours (which hold them)
+    near = np.union1d(normal, design.stars[normal].ravel())
+    assert np.isin(normal, want_stars).all() and np.isin(want_stars, near).all()
+    np.testing.assert_array_equal(t.failing_edges, want_edges)
+    np.testing.assert_array_equal(t.failing_stars, want_stars)
+    np.testing.assert_array_equal(t.failing_nodes, np.union1d(E[want_edges], want_stars))
+    # report.json: the contract's layout
+    rep.write(tmp_path / "out")
+    d = json.loads((tmp_path / "out" / "report.json").read_text())["tolerance"]
+    assert d["status"] == "fail" and (d["edge_rel"], d["sphericity_rel"]) == tol
+    assert d["failing"] == {
+        "edges": want_edges.tolist(),
+        "nodes": np.union1d(E[want_edges], want_stars).tolist(),
+        "stars": want_stars.tolist(),
+    }
+    # report.html: the verdict, the worst-20 tables with units, sortable headers
+    html = (tmp_path / "out" / "report.html").read_text()
+    assert "Tolerance: <span class='verdict-fail'>FAIL</span>" in html
+    for table in ("worst-edges", "worst-nodes", "worst-stars"):
+        assert f"id='{table}'" in html
+    assert html.count("<table class='sortable'>") == 4  # 3 worst-20 tables and all nodes
+    assert "<th>l_e - l (mm)</th>" in html and "<th>(l_e - l) / l (relative to l)</th>" in html
+    assert "<script>" in html and "aria-sort" in html and "http" not in html.split("<body>")[1]
+    worst = want_edges[np.argmax(edge_dev[np.searchsorted(t.edges, want_edges)])]
+    first = html.split("id='worst-edges'")[1].split("<tbody><tr>")[1]
+    assert first.startswith(f"<td data-v='{worst}'>{worst}</td>")
