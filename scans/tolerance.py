@@ -90,7 +90,10 @@ def parse_tolerance(text: str) -> tuple[float, float]:
         raise ScanError(
             f"--tolerance must be EDGE_REL,SPHERICITY_REL (two numbers relative to l), got {text!r}"
         ) from None
-    return check_tolerance(vals)
+    try:
+        return check_tolerance(vals)
+    except ScanError as exc:
+        raise ScanError(f"--tolerance {text!r}: {exc}") from None
 
 
 def _ids(x: IntArray) -> list[int]:
