@@ -96,6 +96,11 @@ def parse_tolerance(text: str) -> tuple[float, float]:
         raise ScanError(f"--tolerance {text!r}: {exc}") from None
 
 
+def _num(x: float) -> float | None:
+    """``x`` as a float, None when not a number (nothing of that kind was checked)."""
+    return float(x) if math.isfinite(x) else None
+
+
 def _ids(x: IntArray) -> list[int]:
     return [int(i) for i in x]
 
@@ -202,12 +207,13 @@ class ToleranceResult:
         return np.asarray(np.lexsort((self.nodes, -self.node_ratio)), dtype=np.int64)
 
     def node_rows(self) -> dict[int, dict[str, Any]]:
-        """Per checked node: ``ratio``, ``edge_dev_rel``, ``star_dev_rel``, ``pass``."""
+        """Per checked node: ``ratio``, ``edge_dev_rel``, ``star_dev_rel`` (None when it has
+        no checked edge / star), ``pass``."""
         return {
             int(v): {
                 "ratio": float(self.node_ratio[i]),
-                "edge_dev_rel": float(self.node_edge_dev_rel[i]),
-                "star_dev_rel": float(self.node_star_dev_rel[i]),
+                "edge_dev_rel": _num(self.node_edge_dev_rel[i]),
+                "star_dev_rel": _num(self.node_star_dev_rel[i]),
                 "pass": not bool(self.node_fail[i]),
             }
             for i, v in enumerate(self.nodes)

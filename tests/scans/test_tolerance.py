@@ -145,7 +145,10 @@ def test_report_key_layout_and_strict_json():
     mesh = _design()
     V, _, _ = _perturbed(mesh)
     t = evaluate(mesh, measure(strip_model(mesh), _fit(mesh, V)))
-    d = json.loads(dumps(t.to_dict()))
+    # no NaN inside (a boundary node has no star: None), so two equal reports compare equal
+    d = json.loads(json.dumps(t.to_dict(), allow_nan=False))
+    assert d == json.loads(dumps(t.to_dict()))
+    assert any(r["star_dev_rel"] is None for r in t.node_rows().values())
     assert {"edge_rel", "sphericity_rel", "status", "failing"} <= set(d)
     assert (d["edge_rel"], d["sphericity_rel"]) == DEFAULT_TOLERANCE
     assert d["status"] in ("pass", "fail") and set(d["failing"]) == {"edges", "nodes", "stars"}
