@@ -112,6 +112,17 @@ class ScanReport:
             ("angle std", f"{fmt(r['angle']['std_deg'], 4)} deg"),
             ("distance rms / max", f"{fmt(d['rms'], 4)} / {fmt(d['max'], 4)} {u}"),
         ]
+        t = r.get("tolerance")
+        if t is not None:
+            f = t["failing"]
+            rows.append(
+                (
+                    "tolerance",
+                    f"{t['status']} (edge {t['edge_rel']:g} l, sphericity {t['sphericity_rel']:g}"
+                    f" l): failing {len(f['edges'])} edges, {len(f['nodes'])} nodes, "
+                    f"{len(f['stars'])} stars",
+                )
+            )
         A = self.as_built
         return html_table("ScanReport", rows, mesh_svg(A.vertices, A.edges))
 

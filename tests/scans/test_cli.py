@@ -144,6 +144,7 @@ def test_exit_1_after_writing_when_out_of_tolerance(
     doc = json.loads(cap.out)
     assert doc == json.loads((out / "report.json").read_text())  # written before the exit
     assert doc["tolerance"]["status"] == ("pass" if code == 0 else "fail")
+    assert f">{doc['tolerance']['status']} (edge {tolerance[0]:g} l" in rep._repr_html_()
     if code:
         assert cap.err.strip().startswith("out of tolerance: ")
         assert len(cap.err.strip().splitlines()) == 1
