@@ -152,7 +152,8 @@ def test_exit_1_after_writing_when_out_of_tolerance(
         assert cap.err == ""
 
 
-@pytest.mark.parametrize(("status", "code"), [("ok", 0), ("ambiguous", 0), ("mismatch", 1),
+# ("ok", 0) is test_exit_1_after_writing_when_out_of_tolerance's passing case
+@pytest.mark.parametrize(("status", "code"), [("ambiguous", 0), ("mismatch", 1),
                                               ("anything-else", 1)])  # fmt: skip
 def test_any_status_but_ok_or_ambiguous_exits_1_after_writing(
     small_quad_stages, tmp_path, capsys, monkeypatch, status, code

@@ -178,3 +178,10 @@ def test_tolerance_values():
     assert parse_tolerance(" 1e-2 , 3e-2 ") == (0.01, 0.03)
     with pytest.raises(ScanError, match="two numbers"):
         check_tolerance(0.1)
+
+
+def test_analyze_checks_the_tolerance_before_reading_anything(tmp_path):
+    from scans import analyze
+
+    with pytest.raises(ScanError, match="edge_rel"):
+        analyze(tmp_path / "no-such-scan.ply", tmp_path / "no-such-design.ply", tolerance=(0, 1))
