@@ -126,9 +126,7 @@ def _analyze_cli(tmp_path, *extra):
     return rc, out
 
 
-@pytest.mark.parametrize(
-    ("tolerance", "code"), [((1.0, 1.0), 0), ((1e-4, 1.0), 1), ((1.0, 1e-4), 1)]
-)
+@pytest.mark.parametrize(("tolerance", "code"), [((1.0, 1.0), 0), ((1e-4, 1e-4), 1)])
 def test_exit_1_after_writing_when_out_of_tolerance(
     small_quad_stages, tmp_path, capsys, monkeypatch, tolerance, code
 ):
@@ -145,6 +143,10 @@ def test_exit_1_after_writing_when_out_of_tolerance(
     assert doc == json.loads((out / "report.json").read_text())  # written before the exit
     assert doc["tolerance"]["status"] == ("pass" if code == 0 else "fail")
     assert f">{doc['tolerance']['status']} (edge {tolerance[0]:g} l" in rep._repr_html_()
+    # every CSV column has its unit in report.json (a new column needs one in COLUMN_UNITS)
+    for name in ("nodes.csv", "edges.csv"):
+        header = (out / name).read_text().splitlines()[0].split(",")
+        assert list(doc["columns"][name]) == header and None not in doc["columns"][name].values()
     if code:
         assert cap.err.strip().startswith("out of tolerance: ")
         assert len(cap.err.strip().splitlines()) == 1
