@@ -13,6 +13,12 @@ Methods:
 * ``"continuation"``: :mod:`solver.deploy_continuation`, the sparse Levenberg-Marquardt
   solver frame by frame, each warm-started from the last, for C-meshes that are not
   exact to 1e-9 (solver output, measured meshes).
+  Where the mesh has a Cauchy cross (a full rectangular patch of an offset K-net to
+  solver precision) the continuation pins its centre row and column to the exact family
+  and reproduces it; otherwise (an irregular boundary, as from ``fabkit design``; hex
+  meshes) it takes the general route of :mod:`solver.deploy_general`.
+* ``"general"``: always the general route (E_twist with a uniform twist target and
+  E_stiff regularisation, no pins, then the rigid fold of Remark 3.9).
 * ``"auto"``: exact when the input is an exact family member, else continuation.
 
 The frames are paced by the motion of the centre row and column (equal steps of their
@@ -57,7 +63,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-Method = Literal["auto", "exact", "continuation"]
+Method = Literal["auto", "exact", "continuation", "general"]
 
 #: every frame must be a C-mesh with the input's l and gamma to this (relative to l)
 FRAME_TOL = 1e-9
@@ -107,6 +113,12 @@ class DeploymentPath:
     units : str
     solve_time_s : (F,) float64
         Solver time per frame (continuation; zeros for exact).
+    route : "family", "cauchy" or "general"
+        How the frames were made: the exact family, the continuation pinned to the
+        Cauchy cross, or the general continuation (:mod:`solver.deploy_general`).
+    fold_gap : float or None
+        General route: distance of the last solved frame from the closed-form M'
+        (max over vertices after a rigid fit, relative to l); None otherwise.
     """
 
     frames: list[CMesh]
@@ -121,6 +133,8 @@ class DeploymentPath:
     radius: float | None
     units: str
     solve_time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    route: str = "family"
+    fold_gap: float | None = None
 
     @property
     def max_violation(self) -> float:
@@ -179,6 +193,7 @@ class DeploymentPath:
         return {
             "units": self.units,
             "method": self.method,
+            "route": self.route,
             "collapse": self.collapse,
             "edge_length": self.edge_length,
             "radius": self.radius,
@@ -190,6 +205,7 @@ class DeploymentPath:
                 "per_frame": [float(x) for x in tw.mean(axis=1)],
             },
             "hinges": self.hinge_table(),
+            "fold_gap": self.fold_gap,
             "frame_checks": [
                 {"t": float(t), "violation": c.violation, "edge_std_rel": c.edge_std_rel}
                 for t, c in zip(self.t, self.checks, strict=True)
@@ -303,10 +319,12 @@ def deployment_path(
     Parameters
     ----------
     mesh : CMesh
-        A C-mesh within ``tol`` (quad: a full rectangular lattice patch).
+        A C-mesh within ``tol``: quad (any simply connected lattice patch) or hex.
     frames : int
         Number of frames F >= 2, at t = 0, 1/(F-1), ..., 1.
-    method : "auto", "exact" or "continuation"
+    method : "auto", "exact", "continuation" or "general"
+        See the module docstring; "continuation" takes the general route where the
+        mesh has no Cauchy cross.
     tol : float
         Tolerance of the input's C-mesh check (relative to l, as ``fabkit check --tol``).
 
@@ -322,21 +340,19 @@ def deployment_path(
     DeploymentError
         A frame could not be made a C-mesh; the message names t.
     """
-    if method not in ("auto", "exact", "continuation"):
-        raise DeployError(f"`method` must be 'auto', 'exact' or 'continuation', got {method!r}")
+    if method not in ("auto", "exact", "continuation", "general"):
+        raise DeployError(
+            f"`method` must be 'auto', 'exact', 'continuation' or 'general', got {method!r}"
+        )
     if not (isinstance(frames, (int, np.integer)) and frames >= 2):
         raise DeployError(f"`frames` must be an integer >= 2, got {frames!r}")
     frames = int(frames)
     dep = require_deployable(mesh, tol)
-    if dep.mesh.kind == "hex":
-        raise DeployError(
-            "a deployment path of a hex mesh is not available (only its collapsed state, "
-            "solver.collapsed_state): hex C-meshes have no exact family, and the continuation "
-            "is driven by the Cauchy data of a quad mesh"
-        )
+    if method == "exact" and dep.mesh.kind == "hex":
+        raise NotExact("the exact families are quad meshes (K-nets and their offsets)")
     times = np.zeros(frames)
-    used = method
-    if method in ("auto", "exact"):
+    used, route, gap = method, "family", None
+    if method in ("auto", "exact") and dep.mesh.kind == "quad":
         try:
             out, _, _ = _exact(dep, frames)
             used = "exact"
@@ -344,16 +360,37 @@ def deployment_path(
             if method == "exact":
                 raise
             log.info("not an exact family member (%s): continuation", exc)
-            used = "continuation"
-    if used == "continuation":
-        from .deploy_continuation import continuation
+    if used != "exact":
+        out, times, route, gap = _continuation(dep, frames, general=used == "general")
+        used = "continuation"
+    return _finish(out, dep, used, times, tol, route, gap)
 
-        out, times = continuation(dep, frames)
-    return _finish(out, dep, used, times, tol)
+
+def _continuation(
+    dep: Deployable, frames: int, *, general: bool
+) -> tuple[list[CMesh], FloatArray, str, float | None]:
+    """Frames by the pinned continuation where a Cauchy cross exists, else the general route."""
+    from .deploy_continuation import NoCauchyData, continuation
+    from .deploy_general import general_continuation
+
+    if not general and dep.mesh.kind == "quad":
+        try:
+            out, times = continuation(dep, frames)
+            return out, times, "cauchy", None
+        except NoCauchyData as exc:
+            log.info("%s: the general continuation", exc)
+    g = general_continuation(dep, frames)
+    return g.frames, g.times, "general", g.fold_gap
 
 
 def _finish(
-    out: list[CMesh], dep: Deployable, method: str, times: FloatArray, tol: float
+    out: list[CMesh],
+    dep: Deployable,
+    method: str,
+    times: FloatArray,
+    tol: float,
+    route: str = "family",
+    fold_gap: float | None = None,
 ) -> DeploymentPath:
     """Check every frame and measure hinges and twist: the :class:`DeploymentPath`."""
     frames = len(out)
@@ -379,4 +416,6 @@ def _finish(
         radius=dep.radius,
         units=dep.mesh.units,
         solve_time_s=times,
+        route=route,
+        fold_gap=fold_gap,
     )

@@ -120,6 +120,10 @@ def _quiet_solver() -> Iterator[None]:
         lg.setLevel(old)
 
 
+class NoCauchyData(DeployError):
+    """The mesh has no Cauchy cross (not a full rectangular patch, ...): use the general route."""
+
+
 def _fail(t: float, why: str) -> SolverError:
 
     return DeploymentError(f"continuation: the frame at t = {t:.4f} could not be solved: {why}")
@@ -323,7 +327,7 @@ def continuation(dep: Deployable, frames: int) -> tuple[list[CMesh], FloatArray]
     try:
         fam = cauchy_data(dep1)
     except NotExact as exc:
-        raise DeployError(f"the continuation needs a quad C-mesh with Cauchy data: {exc}") from None
+        raise NoCauchyData(f"the pinned continuation needs Cauchy data: {exc}") from None
     par = fold_parallel(m1)
     psi_end = fold_target(fam, m1, par)
     p = path_parameters(fam, psi_end, frames)

@@ -38,9 +38,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=60, metavar="N", help="frames (default 60)")
     p.add_argument(
         "--method",
-        choices=("auto", "exact", "continuation"),
+        choices=("auto", "exact", "continuation", "general"),
         default="auto",
-        help="exact K-net/offset family, solver continuation, or auto (default)",
+        help="exact K-net/offset family, solver continuation (pinned to the Cauchy cross of a "
+        "rectangular patch, else general), general (twist target + E_stiff, any boundary, hex), "
+        "or auto (default: exact if possible, else continuation)",
     )
     p.add_argument(
         "--width", type=float, metavar="W", help="strip width in mesh units (default 0.5 l)"

@@ -209,9 +209,9 @@ def test_hex_that_does_not_collapse(demo: CMesh) -> None:
         solver.collapsed_state(hexm.with_vertices(V))
 
 
-def test_hex_path_is_refused_with_a_reason(demo: CMesh) -> None:
-    with pytest.raises(DeployError, match="hex mesh is not available"):
-        deployment_path(solver.brickwall(demo))
+def test_hex_has_no_exact_family(demo: CMesh) -> None:
+    with pytest.raises(DeployError, match="exact families are quad meshes"):
+        deployment_path(solver.brickwall(demo), method="exact")
 
 
 def test_not_simply_connected(knet_mesh: CMesh) -> None:
@@ -253,8 +253,9 @@ def test_exact_method_refuses_a_non_rectangular_patch(knet_mesh: CMesh) -> None:
     m = CMesh(knet_mesh.vertices[used], remap[knet_mesh.faces[keep]], N[used])
     with pytest.raises(DeployError, match="rectangular"):
         deployment_path(m, method="exact")
-    with pytest.raises(DeployError, match="rectangular"):
-        deployment_path(m, method="continuation")
+    # the continuation takes the general route there (no Cauchy cross to pin)
+    P = deployment_path(m, 5, method="continuation")
+    assert P.route == "general" and P.max_violation < 1e-9
 
 
 def test_bad_arguments(knet_mesh: CMesh) -> None:
@@ -262,6 +263,11 @@ def test_bad_arguments(knet_mesh: CMesh) -> None:
         deployment_path(knet_mesh, frames=1)
     with pytest.raises(DeployError, match="method"):
         deployment_path(knet_mesh, method="magic")  # type: ignore[arg-type]
+
+
+def test_continuation_on_a_rectangular_patch_pins_the_cauchy_cross(demo: CMesh) -> None:
+    assert deployment_path(demo, 4, "continuation").route == "cauchy"
+    assert deployment_path(demo, 4, "exact").route == "family"
 
 
 def test_a_failing_frame_names_t(demo: CMesh, monkeypatch: pytest.MonkeyPatch) -> None:
