@@ -82,7 +82,9 @@ def test_twist_free_is_eq_2_as_a_vector() -> None:
     prob = build_problem(m, [TwistFree()])
     r, _ = prob.residuals[0].evaluate(prob.vars.x0)
     tw = np.linalg.norm(r.reshape(-1, 3), axis=1) * prob.scale  # positions back in mm
-    assert tw == pytest.approx(solver.geometry.twist(m.vertices, m.normals, m.edges), rel=1e-12)
+    assert tw == pytest.approx(
+        solver.geometry.twist(m.vertices, np.asarray(m.normals), m.edges), rel=1e-12
+    )
 
 
 def test_general_path_of_an_irregular_solver_made_offset(solved_offset: CMesh) -> None:
