@@ -286,3 +286,81 @@ def _document(prim: Any, nf: int, t_in: int, w_out: int, blob: _Blob) -> Any:
         bufferViews=blob.views,
         buffers=[pygltflib.Buffer(byteLength=len(blob.data))],
     )
+
+
+def scale_bar_length(extent: float) -> float:
+    """A round length (1, 2 or 5 times a power of ten) of about a fifth of ``extent``."""
+    if not (np.isfinite(extent) and extent > 0):
+        raise FabricationError(f"the picture's extent must be a positive length, got {extent}")
+    raw = extent / 5.0
+    p = 10.0 ** np.floor(np.log10(raw))
+    return float(max(m * p for m in (1.0, 2.0, 5.0) if m * p <= raw))
+
+
+def plan_view(model: StripModel) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The quads ``(e, 4, 2)`` in the best-fit plane of ``model`` (a collapsed state is flat).
+
+    Returns the 2-D quads and the plane's axes ``(2, 3)`` (principal directions, the
+    first along the longest extent), so lengths in the picture are true lengths.
+    """
+    P = model.vertices
+    c = P.mean(axis=0)
+    axes = np.linalg.svd(P - c, full_matrices=False)[2][:2]
+    Q = (model.quads - c) @ axes.T
+    return Q, axes
+
+
+def plot_deployment(
+    deployed: StripModel, collapsed: StripModel, path: str | os.PathLike[str], *, dpi: int = 110
+) -> Path:
+    """deploy.png: the deployed strips in 3D beside the collapsed state in plan, with a scale bar.
+
+    The collapsed state (Def. 2.2) lies in a plane, so it is drawn in that plane with
+    equal axes (true lengths) and a scale bar in the mesh's units; its strips lie on
+    top of each other, so the plan shows the collapsed curve and its width.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    from solver.io import atomic_write
+
+    from .preview import frame_3d
+
+    fig = plt.figure(figsize=(11.0, 5.0))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    draw_model(ax, deployed)
+    frame_3d(ax, deployed.vertices)
+    ax.set_title("deployed")
+    ax2 = fig.add_subplot(1, 2, 2)
+    Q, _ = plan_view(collapsed)
+    face = FAMILY_RGB[collapsed.family % 3] / 255.0
+    ax2.add_collection(
+        PolyCollection(list(Q), facecolors=face, edgecolors=(0.2, 0.2, 0.2), linewidths=0.2)
+    )
+    lo, hi = Q.reshape(-1, 2).min(axis=0), Q.reshape(-1, 2).max(axis=0)
+    span = float(max(hi - lo))
+    pad = 0.08 * span
+    ax2.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax2.set_ylim(lo[1] - 3 * pad, hi[1] + pad)
+    ax2.set_aspect("equal")
+    bar = scale_bar_length(span)
+    x0, y0 = lo[0], lo[1] - 2 * pad
+    ax2.plot([x0, x0 + bar], [y0, y0], color="k", linewidth=3, solid_capstyle="butt")
+    ax2.text(x0 + bar / 2, y0 + 0.3 * pad, f"{bar:g} {collapsed.units}", ha="center", va="bottom")
+    ax2.set_axis_off()
+    ax2.set_title("collapsed (plan, true lengths)")
+    fig.text(
+        0.5,
+        0.02,
+        "family 0 blue, family 1 orange, hinges black; "
+        f"strip width {deployed.width:.3g} {deployed.units}",
+        ha="center",
+    )
+    out = Path(path)
+    with atomic_write(out, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return out

@@ -39,14 +39,17 @@ from solver.units import unit_conversion
 
 from .errors import FabricationError
 from .materials import Material, bending_stress, torsion_stress, utilisation
-from .strip_model import StripModel, plot_strips, strip_model
+from .strip_model import StripModel, strip_model
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
 #: the files ``fabkit deploy`` owns in its output folder (stale ones are removed)
-OWNED = r"(collapsed\.cmesh\.json|strips-(deployed|collapsed)\.ply|deploy\.(mp4|gif|glb|png|json))$"
+OWNED = (
+    r"(collapsed\.cmesh\.json|strips-(deployed|collapsed)\.ply|deploy\.(mp4|gif|glb|png|json)"
+    r"|frames/F\d{4}\.cmesh\.json)$"
+)
 
 
 @dataclass(frozen=True)
@@ -239,15 +242,12 @@ def export_deployment(
         "deploy.json",
     ]
     doc["files"] = names + [f"frames/F{k:04d}.cmesh.json" for k in range(frames)]
+    # one staging folder for everything, frames/ included, put in place in one step
     with OutputFolder(out, inputs=ins, owned=OWNED, error=FabricationError) as stage:
         _write_files(stage, path, models, fps)
         stage.write_json("deploy.json", doc)
-        # the frames last, in their own folder (committed just before the rest)
-        with OutputFolder(
-            Path(out) / "frames", inputs=ins, owned=r"F\d{4}\.cmesh\.json$", error=FabricationError
-        ) as fr:
-            for k, frame in enumerate(path.frames):
-                fr.write_text(f"F{k:04d}.cmesh.json", dumps(frame))
+        for k, frame in enumerate(path.frames):
+            stage.write_text(f"frames/F{k:04d}.cmesh.json", dumps(frame))
     files = [Path(out) / n for n in doc["files"]]
     log.info("deploy: %d frames (%s) in %s", frames, path.method, out)
     return DeployExport(path, strains, doc, files)
@@ -257,7 +257,7 @@ def _write_files(
     stage: OutputFolder, path: DeploymentPath, models: list[StripModel], fps: float
 ) -> None:
     """Every output except ``deploy.json`` and the frames, into the staging folder."""
-    from .animation import render_frames, write_gif, write_glb, write_mp4
+    from .animation import plot_deployment, render_frames, write_gif, write_glb, write_mp4
 
     collapsed = path.frames[0]
     meta = dict(collapsed.metadata)
@@ -269,7 +269,7 @@ def _write_files(
     stage.write_text("collapsed.cmesh.json", dumps(collapsed.with_metadata(**meta)))
     models[-1].write_ply(stage.path("strips-deployed.ply"))
     models[0].write_ply(stage.path("strips-collapsed.ply"))
-    plot_strips([(models[-1], "deployed"), (models[0], "collapsed")], stage.path("deploy.png"))
+    plot_deployment(models[-1], models[0], stage.path("deploy.png"))
     titles = [f"t = {t:.2f}" for t in path.t]
     images = render_frames(models, titles=titles)
     write_mp4(images, stage.path("deploy.mp4"), fps)

@@ -386,6 +386,8 @@ class OutputFolder:
         refuse_inputs([self.out / name], self.inputs, self.error)
         if name not in self.names:
             self.names.append(name)
+        if "/" in name:  # a file in a subfolder ("frames/F0000.json"): staged there too
+            (self._stage / name).parent.mkdir(parents=True, exist_ok=True)
         return self._stage / name
 
     def write_text(self, name: str, text: str) -> Path:
@@ -434,14 +436,19 @@ class OutputFolder:
                 )
         for n in written:  # files that exporters wrote themselves: a full disk shows here
             _fsync_file(self._stage / n)
+        subdirs = sorted({str(Path(n).parent) for n in written} - {"."})
         with deferred_signals():
+            for d in subdirs:
+                (self.out / d).mkdir(parents=True, exist_ok=True)
             for name in written:
                 os.replace(self._stage / name, self.out / name)
             if self.owned is not None:
                 keep = set(written)
-                for old in sorted(self.out.iterdir()):
-                    if self.owned.match(old.name) and old.name not in keep and old.is_file():
-                        old.unlink()
+                for d in (".", *subdirs):  # subfolder files match as "sub/name"
+                    for old in sorted((self.out / d).iterdir()):
+                        rel = old.name if d == "." else f"{d}/{old.name}"
+                        if self.owned.match(rel) and rel not in keep and old.is_file():
+                            old.unlink()
             self._release()
             shutil.rmtree(self._stage, ignore_errors=True)
             self._stage = None

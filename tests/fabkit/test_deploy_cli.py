@@ -299,3 +299,48 @@ def test_an_out_that_is_a_file_is_refused_before_any_work(tmp_path: Path) -> Non
     assert taken.read_text() == "keep me"
     assert main(["-q", "deploy", str(mesh), "--out", str(mesh)]) == 2
     assert solver.read(mesh).n_vertices == 240
+
+
+# ----------------------------------------------------- design output -> deploy (#12)
+def test_a_design_output_deploys_unchanged(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # fabkit generate surface canopy, fabkit design: an irregular boundary, no Cauchy cross
+    surf, mesh = tmp_path / "canopy.obj", tmp_path / "canopy.cmesh.json"
+    assert run(["generate", "surface", "canopy", "-o", str(surf)], capsys)[0] == 0
+    assert run(["design", str(surf), "-o", str(mesh), "--length", "40"], capsys)[0] == 0
+    m = solver.read(mesh)
+    lat = np.asarray(m.lattice)
+    assert m.n_vertices < int(np.prod(lat.max(axis=0) + 1))  # not a full rectangle
+    out = tmp_path / "out"
+    code, stdout, _ = run(["deploy", str(mesh), "-o", str(out), "--frames", "7", "--json"], capsys)
+    assert code == 0
+    doc = json.loads(stdout)
+    assert doc["method"] == "continuation" and doc["route"] == "general"
+    assert doc["max_violation"] < 1e-9 and doc["frames"] == 7
+    assert sorted(p.name for p in (out / "frames").iterdir()) == [
+        f"F{k:04d}.cmesh.json" for k in range(7)
+    ]
+    last = solver.read(out / "frames" / "F0006.cmesh.json")
+    assert np.abs(last.vertices - m.vertices).max() < 1e-6 * doc["edge_length"]
+    # every deployed frame a C-mesh with the input's l (fabkit check's figures); the
+    # collapsed one (its stars on one circle, no sphere to fit) by its lengths and twist
+    for k in range(1, 7):
+        met = solver.check(solver.read(out / "frames" / f"F{k:04d}.cmesh.json"), tol=1e-9)
+        assert met.is_cmesh
+        assert met.edge_length.mean == pytest.approx(doc["edge_length"], rel=1e-9)
+    c = solver.read(out / "frames" / "F0000.cmesh.json")
+    L = np.linalg.norm(c.vertices[c.edges[:, 1]] - c.vertices[c.edges[:, 0]], axis=1)
+    assert np.abs(L - doc["edge_length"]).max() < 1e-9 * doc["edge_length"]
+    assert abs(doc["twist"]["per_frame"][0]) < 1e-9 * doc["edge_length"]
+    assert (out / "deploy.png").stat().st_size > 0
+
+
+def test_scale_bar_lengths() -> None:
+    from fabkit.animation import scale_bar_length
+
+    assert scale_bar_length(1000.0) == 200.0
+    assert scale_bar_length(600.0) == 100.0
+    assert scale_bar_length(30.0) == 5.0
+    with pytest.raises(FabricationError):
+        scale_bar_length(0.0)
