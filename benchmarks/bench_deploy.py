@@ -142,6 +142,44 @@ def continuation_5k(frames: int = 60) -> None:
           f"max deviation {E.max_violation:.1e} l")  # fmt: skip
 
 
+def general_5k(frames: int = 60) -> None:
+    """The general route (no Cauchy pins) on the 5,000-vertex solver-made mesh.
+
+    Ratios in the same run: against the exact family of the same mesh, and, per frame,
+    the warm-started corrector against a cold solve of the same frame from the input.
+    """
+    import solver
+    from solver.collapse import require_deployable
+    from solver.deploy_general import _Follower, _twist_terms
+
+    m = solver_made()
+    t0 = time.perf_counter()
+    P = solver.deployment_path(m, frames, "general")
+    dt = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solver.deployment_path(m, frames, "exact")
+    de = time.perf_counter() - t0
+    print(f"general continuation, solver-made {m.n_vertices} vertices, {frames} frames: "
+          f"{dt:.1f} s (target <= 60 s), solver {P.solve_time_s.sum():.1f} s, max deviation "
+          f"{P.max_violation:.1e} l, fold gap {P.fold_gap:.2g} l; exact family {de:.1f} s "
+          f"(ratio {dt / de:.1f})")  # fmt: skip
+    # one untwisting frame (u = 0.5) cold from the input vs its warm time in the path
+    dep = require_deployable(m)
+    E = m.edges
+    N = np.asarray(m.normals)
+    d = N[E[:, 0]] - N[E[:, 1]]
+    lev = np.full(len(E), float(np.einsum("ij,ij->i", d, d).mean()))
+    floor = (dep.lengths / dep.radius) ** 2 if dep.radius else np.zeros(len(E))
+    fol = _Follower(dep, m)
+    k = int(np.argmin(np.abs(P.t - 0.75)))
+    t1 = time.perf_counter()
+    cold = fol.corrector(m, _twist_terms(lev, floor)(0.5, m))
+    tc = time.perf_counter() - t1
+    state = "converged" if cold is not None else "did not converge"
+    print(f"  frame t = {P.t[k]:.3f}: warm {P.solve_time_s[k]:.2f} s, cold {tc:.2f} s "
+          f"({state}; ratio {tc / max(P.solve_time_s[k], 1e-9):.1f})")  # fmt: skip
+
+
 def cli_demo() -> None:
     import solver
 
@@ -161,13 +199,20 @@ def cli_demo() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 5,000-vertex mesh")
+    ap.add_argument(
+        "--general", type=int, metavar="FRAMES", help="only the general route at 5k vertices"
+    )
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     print("(timings on a shared 2-core machine; other jobs may run at the same time)")
+    if args.general:
+        general_5k(args.general)
+        return
     exact_demo()
     continuation_demo()
     if not args.quick:
         continuation_5k()
+        general_5k()
     cli_demo()
 
 

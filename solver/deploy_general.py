@@ -71,9 +71,9 @@ MAX_HINGE_STEP = math.radians(30.0)
 MAX_HALVINGS = 6
 #: E_stiff weight (to the previous frame, or the fold targets) and its decay
 STIFF_WEIGHT = 0.01
-STIFF_ITERATIONS = 3
+STIFF_ITERATIONS = 1
 FOLD_WEIGHT = 1.0
-FOLD_ITERATIONS = 4
+FOLD_ITERATIONS = 2
 
 _EPS = np.zeros((3, 3, 3))
 _EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0

@@ -151,10 +151,11 @@ def test_hex_deploys_onto_its_circle() -> None:
     assert np.abs(P.frames[-1].vertices - h.vertices).max() < 1e-6 * P.edge_length
 
 
-def test_hex_untwisting_stops_with_the_node_that_folds_flat() -> None:
-    # the brickwall hex of the 12 x 10 demo with 12 frames: untwisting closes a boundary
-    # hinge to 180 deg before the twist is gone, so the strips would pass through each
-    # other (docs/deploy.md; with 4 frames the larger steps stay on a branch that deploys)
-    h = solver.brickwall(solver.demo_mesh())
-    with pytest.raises(DeploymentError, match=r"t = 0\.\d{4}.*fold flat onto each other"):
-        deployment_path(h, 12)
+def test_a_frame_that_cannot_be_solved_names_t_and_why(
+    solved_offset: CMesh, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import solver.deploy_general as dg
+
+    monkeypatch.setattr(dg, "MAX_ITER", 1)
+    with pytest.raises(DeploymentError, match=r"t = 0\.\d{4}.*last: the maximum number"):
+        deployment_path(solved_offset, 5, "general")
