@@ -29,8 +29,8 @@ import numpy as np
 def _cross_init(dep: Any, fam: Any, psi_end: float, p: float, start: Any) -> tuple[Any, ...]:
     """The continuation's corrector problem at path parameter p, started from ``start``."""
     from solver import CMesh
-    from solver.deploy_exact import phase_params as _phase_params
     from solver.deploy_exact import kabsch
+    from solver.deploy_exact import phase_params as _phase_params
 
     ids1, X1, _ = fam.cross(*_phase_params(fam, psi_end, 2.0))
     Rm, c = kabsch(X1, dep.mesh.vertices[ids1])
