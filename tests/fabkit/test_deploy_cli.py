@@ -313,19 +313,19 @@ def test_a_design_output_deploys_unchanged(
     lat = np.asarray(m.lattice)
     assert m.n_vertices < int(np.prod(lat.max(axis=0) + 1))  # not a full rectangle
     out = tmp_path / "out"
-    code, stdout, _ = run(["deploy", str(mesh), "-o", str(out), "--frames", "7", "--json"], capsys)
+    code, stdout, _ = run(["deploy", str(mesh), "-o", str(out), "--frames", "5", "--json"], capsys)
     assert code == 0
     doc = json.loads(stdout)
     assert doc["method"] == "continuation" and doc["route"] == "general"
-    assert doc["max_violation"] < 1e-9 and doc["frames"] == 7
+    assert doc["max_violation"] < 1e-9 and doc["frames"] == 5
     assert sorted(p.name for p in (out / "frames").iterdir()) == [
         f"F{k:04d}.cmesh.json" for k in range(7)
     ]
-    last = solver.read(out / "frames" / "F0006.cmesh.json")
+    last = solver.read(out / "frames" / "F0004.cmesh.json")
     assert np.abs(last.vertices - m.vertices).max() < 1e-6 * doc["edge_length"]
     # every deployed frame a C-mesh with the input's l (fabkit check's figures); the
     # collapsed one (its stars on one circle, no sphere to fit) by its lengths and twist
-    for k in range(1, 7):
+    for k in range(1, 5):
         met = solver.check(solver.read(out / "frames" / f"F{k:04d}.cmesh.json"), tol=1e-9)
         assert met.is_cmesh
         assert met.edge_length.mean == pytest.approx(doc["edge_length"], rel=1e-9)

@@ -266,7 +266,7 @@ def test_bad_arguments(knet_mesh: CMesh) -> None:
 
 
 def test_continuation_on_a_rectangular_patch_pins_the_cauchy_cross(demo: CMesh) -> None:
-    assert deployment_path(demo, 4, "continuation").route == "cauchy"
+    assert deployment_path(demo, 3, "continuation").route == "cauchy"
     assert deployment_path(demo, 4, "exact").route == "family"
 
 
