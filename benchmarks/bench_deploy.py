@@ -153,16 +153,18 @@ def general_5k(frames: int = 60) -> None:
     from solver.deploy_general import _Follower, _twist_terms
 
     m = solver_made()
-    t0 = time.perf_counter()
+    # CPU time beside the wall clock: on a loaded machine the wall clock measures the load
+    t0, c0 = time.perf_counter(), time.process_time()
     P = solver.deployment_path(m, frames, "general")
-    dt = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     solver.deployment_path(m, frames, "exact")
-    de = time.perf_counter() - t0
+    de, ce = time.perf_counter() - t0, time.process_time() - c0
     print(f"general continuation, solver-made {m.n_vertices} vertices, {frames} frames: "
-          f"{dt:.1f} s (target <= 60 s), solver {P.solve_time_s.sum():.1f} s, max deviation "
-          f"{P.max_violation:.1e} l, fold gap {P.fold_gap:.2g} l; exact family {de:.1f} s "
-          f"(ratio {dt / de:.1f})")  # fmt: skip
+          f"{dt:.1f} s wall, {dc:.1f} s CPU (target <= 60 s), "
+          f"solver {P.solve_time_s.sum():.1f} s, "
+          f"max deviation {P.max_violation:.1e} l, fold gap {P.fold_gap:.2g} l; exact family "
+          f"{de:.1f} s wall, {ce:.1f} s CPU (ratio {dt / de:.1f} wall, {dc / ce:.1f} CPU)")  # fmt: skip
     # one untwisting frame (u = 0.5) cold from the input vs its warm time in the path
     dep = require_deployable(m)
     E = m.edges
