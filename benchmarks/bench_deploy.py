@@ -164,7 +164,8 @@ def general_5k(frames: int = 60) -> None:
           f"{dt:.1f} s wall, {dc:.1f} s CPU (target <= 60 s), "
           f"solver {P.solve_time_s.sum():.1f} s, "
           f"max deviation {P.max_violation:.1e} l, fold gap {P.fold_gap:.2g} l; exact family "
-          f"{de:.1f} s wall, {ce:.1f} s CPU (ratio {dt / de:.1f} wall, {dc / ce:.1f} CPU)")  # fmt: skip
+          f"{de:.1f} s wall, {ce:.1f} s CPU "
+          f"(ratio {dt / de:.1f} wall, {dc / ce:.1f} CPU)")  # fmt: skip
     # one untwisting frame (u = 0.5) cold from the input vs its warm time in the path
     dep = require_deployable(m)
     E = m.edges
