@@ -319,7 +319,7 @@ def test_a_design_output_deploys_unchanged(
     assert doc["method"] == "continuation" and doc["route"] == "general"
     assert doc["max_violation"] < 1e-9 and doc["frames"] == 5
     assert sorted(p.name for p in (out / "frames").iterdir()) == [
-        f"F{k:04d}.cmesh.json" for k in range(7)
+        f"F{k:04d}.cmesh.json" for k in range(5)
     ]
     last = solver.read(out / "frames" / "F0004.cmesh.json")
     assert np.abs(last.vertices - m.vertices).max() < 1e-6 * doc["edge_length"]
