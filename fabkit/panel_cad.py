@@ -16,9 +16,10 @@ import math
 import os
 import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -26,6 +27,7 @@ from solver.io import OutputFolder
 from solver.progress import progress
 
 from .errors import PanelError
+from .panel_math import FloatArray
 from .panel_model import PanelGeometry
 from .panel_report import (
     PanelSummary,
@@ -35,7 +37,8 @@ from .panel_report import (
     panels_document,
     plot_kinks,
 )
-from .panel_solids import panel_solid, plate_end_clearance, support_solid
+from .panel_solids import panel_solid, plate_solid, support_solid
+from .plates import PlateSet, flat_plates
 
 if TYPE_CHECKING:  # pragma: no cover
     import cadquery as cq
@@ -107,14 +110,6 @@ def _fix_step_header(path: Path) -> None:
     path.write_bytes(fixed)
 
 
-def _write_step(shape: cq.Shape, path: Path) -> None:
-    """A STEP file at ``path`` (OCCT picks the format by the suffix), timestamp fixed."""
-    import cadquery as cq
-
-    cq.exporters.export(shape, str(path), exportType="STEP")
-    _fix_step_header(path)
-
-
 def _colour(value: float, hi: float) -> tuple[float, float, float]:
     import matplotlib
 
@@ -148,28 +143,9 @@ def build_panel_solids(geo: PanelGeometry) -> list[cq.Solid]:
     return solids
 
 
-def build_support_solids(geo: PanelGeometry, depth: float, width: float) -> list[cq.Solid]:
-    """One support plate per edge of D (:func:`~fabkit.panel_solids.support_solid`)."""
-    back = plate_end_clearance(geo, width)
-    notes: list[str] = []
-    n_e = len(geo.plane_offset)
-    plates = [
-        support_solid(geo, e, depth, width, back[e], notes)
-        for e in progress(range(n_e), desc="supports")
-    ]
-    if notes.count("short"):
-        log.warning(
-            "%d of %d support plates are shorter than the set-back their width %.3g needs at "
-            "the nodes: they are kept at a fifth of their length and touch their neighbours",
-            notes.count("short"), n_e, width,
-        )  # fmt: skip
-    if notes.count("shallow"):
-        log.warning(
-            "%d of %d support plates are shallower than %.3g: their node axes cross earlier "
-            "(they stop at three quarters of the way)",
-            notes.count("shallow"), n_e, depth,
-        )  # fmt: skip
-    return plates
+def build_support_solids(plates: PlateSet) -> list[cq.Solid]:
+    """One solid per flat support plate (:func:`~fabkit.panel_solids.plate_solid`)."""
+    return [plate_solid(p) for p in progress(plates.plates, desc="supports")]
 
 
 def panel_assembly(
@@ -194,7 +170,137 @@ def panel_assembly(
 #: the files this exporter owns in its output folder: panel files of an earlier, larger
 #: export and its previews are removed when the new files are in place, so a folder never
 #: holds the panels of two runs
-OWNED = r"^(P\d{4,}\.step|panels\.(step|stl|json|png))$"
+OWNED = (
+    r"^(P\d{4,}(\.local)?\.step|panels\.(step|stl|json|png)|strips\.png"
+    r"|plates-\d{3,}\.(dxf|svg)|connectors\.(csv|md))$"
+)
+
+#: the frames ``export_panels`` writes the per-panel STEP files in
+Frame = Literal["assembly", "local", "both"]
+
+
+@dataclass(frozen=True)
+class PlateOptions:
+    """How the support plates are cut and nested (mm): slot clearance, fixing holes, sheets."""
+
+    clearance: float = 0.2
+    hole_diameter: float = 3.0
+    sheet: tuple[float, float] = (600.0, 400.0)
+    spacing: float = 5.0
+    colors: dict[str, tuple[int, int]] | None = None
+
+
+def local_frames(geo: PanelGeometry) -> FloatArray:
+    """The local frame of every panel, ``(m, 4, 4)``: ``X_assembly = T @ [X_local, 1]``.
+
+    Origin: the mean of the panel's outer corners (panel centred); z: the panel's
+    outward axis; x: from corner 0 towards corner 1, orthogonal to z; y = z x x.
+    """
+    o = geo.corners.mean(axis=1)
+    z = geo.axis / np.linalg.norm(geo.axis, axis=1, keepdims=True)
+    x = geo.corners[:, 1] - geo.corners[:, 0]
+    x = x - np.einsum("ij,ij->i", x, z)[:, None] * z
+    x = x / np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    T = np.zeros((geo.n_panels, 4, 4))
+    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2], T[:, :3, 3] = x, y, z, o
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def transformed(shape: cq.Shape, T: FloatArray) -> cq.Shape:
+    """``shape`` moved by the rigid 4 x 4 matrix ``T`` (a copy)."""
+    import cadquery as cq
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_Transform
+    from OCP.gp import gp_Trsf
+
+    tr = gp_Trsf()
+    tr.SetValues(*(float(v) for v in np.asarray(T)[:3].reshape(-1)))
+    return cq.Shape.cast(BRepBuilderAPI_Transform(shape.wrapped, tr, True).Shape())
+
+
+def write_named_step(shape: cq.Shape, path: Path, name: str) -> None:
+    """A STEP file whose product is ``name`` (XCAF label name), timestamp fixed."""
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    label = tool.AddShape(shape.wrapped, False)
+    TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
+    writer = STEPCAFControl_Writer()
+    writer.SetNameMode(True)
+    writer.Transfer(doc, STEPControl_AsIs)
+    if int(writer.Write(str(path))) != 1:  # IFSelect_RetDone
+        raise PanelError(f"{path}: the STEP writer failed")
+    _fix_step_header(path)
+
+
+def body_stl(
+    bodies: Sequence[tuple[str, cq.Shape]], tolerance: float = 0.05, angular: float = 0.5
+) -> str:
+    """ASCII STL with one named ``solid`` per body, each tessellated on its own (closed).
+
+    ``tolerance`` (mm) and ``angular`` (rad) bound the chord error: 0.05 mm on the
+    panels' spheres, fixing holes as 13-gons (a preview, not a cut file).
+    """
+    out: list[str] = []
+    for name, shape in bodies:
+        verts, tris = shape.tessellate(tolerance, angular)
+        V = np.array([v.toTuple() for v in verts], dtype=np.float64)
+        T = np.array(tris, dtype=np.int64).reshape(-1, 3)
+        n = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        txt = [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in V.tolist()]
+        nrm = [f"{x:.6g} {y:.6g} {z:.6g}" for x, y, z in n.tolist()]
+        out.append(f"solid {name}\n")
+        out.extend(
+            f" facet normal {nrm[k]}\n  outer loop\n   vertex {txt[a]}\n   vertex {txt[b]}\n"
+            f"   vertex {txt[c]}\n  endloop\n endfacet\n"
+            for k, (a, b, c) in enumerate(T.tolist())
+        )
+        out.append(f"endsolid {name}\n")
+    return "".join(out)
+
+
+def _outputs(
+    geo: PanelGeometry, frame: Frame, stl: bool, png: bool, supports: bool
+) -> tuple[list[str], list[str], list[str]]:
+    """File names: assembly-frame panels, local-frame panels, the rest (fixed plate sheets
+    are added when nested)."""
+    names = panel_names(geo.n_panels)
+    asm = [f"{n}.step" for n in names] if frame != "local" else []
+    loc = [f"{n}.local.step" for n in names] if frame != "assembly" else []
+    extra = ["panels.step", *["panels.stl"] * stl, "panels.json", *["panels.png"] * png]
+    extra += ["strips.png"] * png
+    if supports:
+        extra += ["connectors.csv", "connectors.md"]
+    return asm, loc, extra
+
+
+def _write_plate_sheets(stage: OutputFolder, plates: PlateSet, opt: PlateOptions) -> list[str]:
+    """The plates nested onto sheets: ``plates-NNN.dxf`` and ``.svg`` (the strips' DXF rules)."""
+    from . import dxf
+    from .nesting import place
+    from .plates import plate_parts
+
+    nesting = place(plate_parts(plates), opt.sheet, opt.spacing)
+    n = len(nesting.sheets)
+    files = []
+    for sh in nesting.sheets:
+        base = f"plates-{sh.index:0{max(3, len(str(n)))}d}"
+        placed = dxf.place(sh.parts)
+        dxf.write_dxf(
+            stage.path(f"{base}.dxf"), placed, opt.colors, (0.0, 0.0, sh.width, sh.height)
+        )
+        label = f"{base}: {len(sh.parts)} support plates, {sh.width:g} x {sh.height:g} mm"
+        dxf.write_svg(stage.path(f"{base}.svg"), placed, sh.width, sh.height, opt.colors, label)
+        files += [f"{base}.dxf", f"{base}.svg"]
+    return files
 
 
 def export_panels(
@@ -205,9 +311,11 @@ def export_panels(
     support_width: float | None = None,
     stl: bool = True,
     png: bool = True,
+    frame: Frame = "assembly",
+    plate_options: PlateOptions | None = None,
     protect: tuple[str | os.PathLike[str], ...] = (),
 ) -> ExportResult:
-    """Write P0001.step ..., panels.step, panels.stl, panels.json and panels.png into ``out_dir``.
+    """Write the panel files into ``out_dir``: STEP per panel, the assembly, STL, JSON, PNG.
 
     Parameters
     ----------
@@ -215,60 +323,151 @@ def export_panels(
         From :func:`fabkit.panels.panel_geometry` (mm).
     out_dir : directory (created if missing).
     supports : float, optional
-        Depth of the support plates (mm); None = no supports.
+        Depth of the support plates (mm); None = no supports. With supports the
+        plates are also written flat: ``plates-NNN.dxf`` (+ ``.svg``) nested on
+        sheets, and the connector table ``connectors.csv`` / ``.md``.
     support_width : float, optional
         Plate thickness, default the panel thickness.
     stl, png : bool
-        Also write the preview ``panels.stl`` and the picture ``panels.png``.
+        Also write ``panels.stl`` (one closed body per panel and plate) and the
+        pictures ``panels.png`` and ``strips.png``.
+    frame : "assembly", "local" or "both"
+        Per-panel STEP files in assembly coordinates (``P0001.step``), in the
+        panel's local frame (``P0001.local.step``, :func:`local_frames`; the
+        matrix is in ``panels.json``), or both.
+    plate_options : PlateOptions, optional
+        Slot clearance, fixing holes, sheet size and spacing of the plates.
     protect : paths that must not be overwritten (the CLI passes its input mesh).
 
     All solids are built and checked before the first file is written; the files
     go through one :class:`solver.io.OutputFolder` (staged, then renamed together);
     panel files of an earlier, larger export in ``out_dir`` are removed then.
     """
-    import cadquery as cq
-
     t0 = time.perf_counter()
     out = Path(out_dir)
     width = _plate_width(geo, supports, support_width)
-    files = [f"{n}.step" for n in panel_names(geo.n_panels)]
-    extra = ["panels.stl"] * stl + ["panels.json"] + ["panels.png"] * png
+    if frame not in ("assembly", "local", "both"):
+        raise PanelError(f"`frame` must be 'assembly', 'local' or 'both', got {frame!r}")
+    opt = plate_options or PlateOptions()
+    asm, loc, extra = _outputs(geo, frame, stl, png, supports is not None)
     with OutputFolder(out, inputs=protect, owned=OWNED, error=PanelError) as stage:
         # every target first: an input among them is refused before anything is built
-        paths = {name: stage.path(name) for name in [*files, "panels.step", *extra]}
+        paths = {name: stage.path(name) for name in [*asm, *loc, *extra]}
         solids = build_panel_solids(geo)
-        plates = [] if supports is None else build_support_solids(geo, supports, width)
+        plates = None
+        plate_solids: list[cq.Solid] = []
+        if supports is not None:
+            plates = flat_plates(
+                geo, supports, width, clearance=opt.clearance, hole_diameter=opt.hole_diameter
+            )
+            plate_solids = build_support_solids(plates)
         t1 = time.perf_counter()
-        for s, name in zip(solids, files, strict=True):
-            _write_step(s, paths[name])
-        panel_assembly(geo, solids, plates).export(str(paths["panels.step"]), exportType="STEP")
-        _fix_step_header(paths["panels.step"])
+        T = local_frames(geo)
+        _write_steps(geo, solids, plate_solids, paths, (asm, loc), T)
         t2 = time.perf_counter()
-        if stl:
-            comp = cq.Compound.makeCompound([*solids, *plates])
-            cq.exporters.export(
-                comp, str(paths["panels.stl"]), exportType="STL", tolerance=0.05,
-                angularTolerance=0.1,
-            )  # fmt: skip
-        sup = None if supports is None else SupportSummary(len(plates), supports, width)
+        sheets = _write_previews_and_plates(stage, geo, solids, plates, plate_solids, opt, stl)
+        sup = None if supports is None else SupportSummary(len(plate_solids), supports, width)
         summary = panel_summary(geo, sup)
-        doc = panels_document(geo, files, summary)
+        doc = panels_document(geo, asm or loc, summary)
+        _add_frames(doc, T, loc)
+        if plates is not None:
+            doc["plates"] = plates_document(plates, sheets)
         stage.write_json("panels.json", doc)
         if png:
-            plot_kinks(geo, paths["panels.png"])
+            plot_kinks(geo, paths["panels.png"], plates=plates)
+            plot_strip_model(geo, paths["strips.png"])
     t3 = time.perf_counter()
     log.info(
         "%d panels, %d supports: solids %.2f s, STEP %.2f s, total %.2f s",
-        len(solids), len(plates), t1 - t0, t2 - t1, t3 - t0,
+        len(solids), len(plate_solids), t1 - t0, t2 - t1, t3 - t0,
     )  # fmt: skip
     return ExportResult(
         out_dir=out,
-        files=[*files, "panels.step", *extra],
+        files=[*asm, *loc, *extra, *sheets],
         n_panels=len(solids),
-        n_supports=len(plates),
+        n_supports=len(plate_solids),
         seconds=t3 - t0,
         seconds_solids=t1 - t0,
         seconds_step=t2 - t1,
         document=doc,
         summary=summary,
     )
+
+
+def _write_steps(
+    geo: PanelGeometry,
+    solids: list[cq.Solid],
+    plate_solids: list[cq.Solid],
+    paths: dict[str, Path],
+    files: tuple[list[str], list[str]],
+    T: FloatArray,
+) -> None:
+    """Per-panel STEP files (named P0001 ...; assembly and/or local frame) and panels.step."""
+    names = panel_names(geo.n_panels)
+    asm, loc = files
+    for f, s in enumerate(solids):
+        if asm:
+            write_named_step(s, paths[asm[f]], names[f])
+        if loc:
+            write_named_step(transformed(s, np.linalg.inv(T[f])), paths[loc[f]], names[f])
+    panel_assembly(geo, solids, plate_solids).export(str(paths["panels.step"]), exportType="STEP")
+    _fix_step_header(paths["panels.step"])
+
+
+def _write_previews_and_plates(
+    stage: OutputFolder,
+    geo: PanelGeometry,
+    solids: list[cq.Solid],
+    plates: PlateSet | None,
+    plate_solids: list[cq.Solid],
+    opt: PlateOptions,
+    stl: bool,
+) -> list[str]:
+    """panels.stl (one body per solid), the plate sheets and the connector table."""
+    names = panel_names(geo.n_panels)
+    if stl:
+        bodies = [*zip(names, solids, strict=True)]
+        if plates is not None:
+            bodies += [(p.name, s) for p, s in zip(plates.plates, plate_solids, strict=True)]
+        stage.write_text("panels.stl", body_stl(bodies))
+    if plates is None:
+        return []
+    sheets = _write_plate_sheets(stage, plates, opt)
+    _write_connectors(stage, geo, plates)
+    return sheets
+
+
+def _add_frames(doc: dict[str, Any], T: FloatArray, local_files: list[str]) -> None:
+    """Every panel's local frame (4 x 4, local -> assembly) and its local STEP file."""
+    for f, p in enumerate(doc["panels"]):
+        p["local_frame"] = T[f].tolist()
+        p["local_file"] = local_files[f] if local_files else None
+
+
+def plates_document(plates: PlateSet, sheets: list[str]) -> dict[str, Any]:
+    """``panels.json``'s ``plates``: options, sheet files and every plate with its frame."""
+    return {
+        "depth": plates.depth,
+        "thickness": plates.thickness,
+        "clearance": plates.clearance,
+        "slot_width": plates.thickness + plates.clearance,
+        "hole_diameter": plates.hole_diameter,
+        "sheets": [s for s in sheets if s.endswith(".dxf")],
+        "plates": [p.to_dict() for p in plates.plates],
+    }
+
+
+def _write_connectors(stage: OutputFolder, geo: PanelGeometry, plates: PlateSet) -> None:
+    from .plates import connector_rows, connectors_csv, connectors_markdown
+
+    rows = connector_rows(geo, plates)
+    stage.write_text("connectors.csv", connectors_csv(rows))
+    stage.write_text("connectors.md", connectors_markdown(rows))
+
+
+def plot_strip_model(geo: PanelGeometry, path: Path) -> Path:
+    """``strips.png``: the strips of the mesh standing along the normals, with the hinges."""
+    from .strip_model import plot_strips, strip_model
+
+    model = strip_model(geo.mesh)
+    return plot_strips([(model, f"strips along the normals ({geo.mesh.n_vertices} nodes)")], path)

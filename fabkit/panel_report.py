@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from .panel_math import FloatArray
 from .panel_model import PanelGeometry, panel_names
 from .panel_stages import Side
 from .preview import frame_3d
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .plates import PlateSet
 
 Kinks = tuple[float | None, ...]
 
@@ -184,8 +187,14 @@ def panels_document(
     }
 
 
-def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
-    """PNG: panels coloured by their largest kink, spherical (left) vs flat (right), Fig. 18b,c."""
+def plot_kinks(
+    geo: PanelGeometry, path: str | Path, *, dpi: int = 120, plates: PlateSet | None = None
+) -> Path:
+    """PNG: panels coloured by their largest kink, spherical (left) vs flat (right), Fig. 18b,c.
+
+    With ``plates`` a third view shows the panels from behind with their support
+    plates (grey, in their planes sigma_e).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -202,7 +211,8 @@ def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
     cmap = matplotlib.colormaps["viridis"]
     D = geo.diagonal
     Vd = D.vertices
-    fig = plt.figure(figsize=(12, 5.5))
+    k_views = 2 if plates is None else 3
+    fig = plt.figure(figsize=(6 * k_views, 5.5))
     titles = (
         f"spherical panels, R = {geo.radius:.1f} {geo.mesh.units}"
         if geo.radius is not None
@@ -211,7 +221,7 @@ def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
     )
     polys = (geo.corners, Vd[D.faces])
     for k, (vals, title, P) in enumerate(zip((sph, flat), titles, polys, strict=True)):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        ax = fig.add_subplot(1, k_views, k + 1, projection="3d")
         col = cmap(norm(np.nan_to_num(vals)))
         col[~np.isfinite(vals)] = (0.8, 0.8, 0.8, 1.0)
         ax.add_collection3d(
@@ -220,6 +230,8 @@ def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
         frame_3d(ax, Vd)
         fin = vals[np.isfinite(vals)]
         ax.set_title(f"{title}\nmax kink {fin.max(initial=0):.2f} deg", fontsize=9)
+    if plates is not None:
+        _plot_supports(fig.add_subplot(1, 3, 3, projection="3d"), geo, plates)
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="largest kink angle of the panel (deg)")
     out = Path(path)
@@ -227,3 +239,30 @@ def plot_kinks(geo: PanelGeometry, path: str | Path, *, dpi: int = 120) -> Path:
         fig.savefig(fh, format="png", dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+def _plot_supports(ax: Any, geo: PanelGeometry, plates: PlateSet) -> None:
+    """Panels (light) and their support plates (grey) seen from behind the panels."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from .contour import polygon
+
+    ax.add_collection3d(
+        Poly3DCollection(geo.corners, facecolors=(0.85, 0.88, 0.95, 0.5), edgecolors="k",
+                         linewidths=0.2)
+    )  # fmt: skip
+    polys = [p.frame.to_3d(polygon(p.outer, tol=0.2)) for p in plates.plates]
+    ax.add_collection3d(
+        Poly3DCollection(polys, facecolors=(0.45, 0.45, 0.48, 1.0), edgecolors=(0.2, 0.2, 0.2),
+                         linewidths=0.2)
+    )  # fmt: skip
+    frame_3d(ax, geo.diagonal.vertices)
+    # look from behind the panels (from the side of the sphere centres)
+    a = -geo.axis.mean(axis=0)
+    ax.view_init(elev=float(np.degrees(np.arcsin(np.clip(a[2], -1, 1)))),
+                 azim=float(np.degrees(np.arctan2(a[1], a[0]))))  # fmt: skip
+    ax.set_title(
+        f"support plates from behind: {len(plates)} plates, {plates.depth:g} x "
+        f"{plates.thickness:g} mm, slots {plates.thickness + plates.clearance:g} mm",
+        fontsize=9,
+    )

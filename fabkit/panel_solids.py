@@ -42,6 +42,7 @@ import numpy as np
 from .errors import PanelError
 from .panel_math import FloatArray, line_sphere
 from .panel_model import PanelGeometry, panel_names
+from .plates import FlatPlate, flat_plates
 
 if TYPE_CHECKING:  # pragma: no cover
     import cadquery as cq
@@ -237,197 +238,33 @@ def panel_solid(geo: PanelGeometry, f: int, notes: list[str] | None = None) -> c
     return _one_solid(piece, f"panel {name}")
 
 
-def plate_end_clearance(geo: PanelGeometry, width: float) -> FloatArray:
-    """Set-back ``(e, 2)`` of each plate end from its node axis so that plates do not overlap."""
-    D = geo.diagonal
-    ED = D.edges
-    Vd = D.vertices
-    n = D.n_vertices
-    out = np.zeros((len(ED), 2))
-    # plate direction at each end, projected orthogonal to the node axis
-    dirs = []
-    for col in (0, 1):
-        i = ED[:, col]
-        j = ED[:, 1 - col]
-        v = Vd[j] - Vd[i]
-        N = geo.node_dir[i]
-        v = v - np.einsum("ij,ij->i", v, N)[:, None] * N
-        dirs.append(v / np.linalg.norm(v, axis=1, keepdims=True))
-    # smallest angle between plates at each node
-    min_cos = np.full(len(ED) * 2, -1.0)
-    ends = np.concatenate([ED[:, 0], ED[:, 1]])
-    U = np.concatenate(dirs)
-    order = np.argsort(ends, kind="stable")
-    se = ends[order]
-    starts = np.searchsorted(se, np.arange(n))
-    stops = np.searchsorted(se, np.arange(n), side="right")
-    for node in range(n):
-        idx = order[starts[node] : stops[node]]
-        if len(idx) < 2:
+def plate_solid(plate: FlatPlate) -> cq.Solid:
+    """The solid of a flat support plate: its cut outline and holes mapped into its plane
+    (:meth:`~fabkit.plates.PlateFrame.to_3d`), extruded ``±W/2`` about ``sigma_e``."""
+    import cadquery as cq
+
+    from .contour import arc_center
+
+    fr = plate.frame
+    V = lambda x: cq.Vector(*map(float, fr.to_3d(np.asarray(x))[0]))  # noqa: E731
+    P, B = plate.outer.pts, plate.outer.bulge
+    edges = []
+    for k in range(len(P)):
+        a, b = P[k], P[(k + 1) % len(P)]
+        if B[k] == 0.0:
+            edges.append(cq.Edge.makeLine(V(a), V(b)))
             continue
-        G = U[idx] @ U[idx].T
-        np.fill_diagonal(G, -1.0)
-        min_cos[idx] = G.max(axis=1)
-    alpha = np.arccos(np.clip(min_cos, -1.0, 1.0))
-    back = np.where(alpha < math.pi - 1e-9, (width / 2) / np.tan(np.maximum(alpha, 1e-3) / 2), 0.0)
-    out[:, 0] = back[: len(ED)]
-    out[:, 1] = back[len(ED) :]
-    return out
-
-
-def _plate_end_lines(
-    geo: PanelGeometry, e: int
-) -> tuple[
-    int, tuple[FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray, FloatArray]
-]:
-    """The panel f at e and the plate's two end lines on ``sigma_e``: (point, direction, s).
-
-    The end lines are the node axes (without gap) at the ends of e, moved onto
-    ``sigma_e``; ``s`` is the in-plane direction towards the other end, orthogonal
-    to the line.
-    """
-    u = geo.plane_normal[e]
-    d = float(geo.plane_offset[e])
-    f = int(geo.edge_faces[e, 0])
-    k = int(np.flatnonzero(geo.face_edges[f] == e)[0])
-    P, W = geo.design_line_point, geo.design_line_dir
-    ends = []
-    for kk in (k, (k + 1) % 4):
-        p, w = P[f, kk], W[f, kk]
-        ends.append((p - (u @ p - d) * u, w))  # on sigma_e
-    (p0, w0), (p1, w1) = ends
-    s0 = np.cross(u, w0)
-    s0 *= 1.0 if s0 @ (p1 - p0) > 0 else -1.0
-    s1 = np.cross(u, w1)
-    s1 *= 1.0 if s1 @ (p0 - p1) > 0 else -1.0
-    return f, (p0, w0, s0), (p1, w1, s1)
-
-
-def _set_back(
-    e: int,
-    end0: tuple[FloatArray, FloatArray, FloatArray],
-    end1: tuple[FloatArray, FloatArray, FloatArray],
-    setback: FloatArray,
-    notes: list[str] | None,
-) -> tuple[FloatArray, FloatArray]:
-    """The end points moved ``setback`` away from the node axes; a short edge keeps a fifth."""
-    (p0, _, s0), (p1, _, s1) = end0, end1
-    length = float(np.linalg.norm(p1 - p0))
-    setback = np.asarray(setback, dtype=np.float64)
-    if setback.sum() > 0.8 * length:
-        # a short edge of D: keep a fifth of the plate, the plates at its nodes then touch
-        log.debug(
-            "support plate %d: edge %.3g mm too short for the set-back %.3g mm; plates touch",
-            e + 1, length, float(setback.sum()),
-        )  # fmt: skip
-        setback = setback * (0.8 * length / setback.sum())
-        if notes is not None:
-            notes.append("short")
-    p0 = p0 + setback[0] * s0 / np.linalg.norm(s0)
-    p1 = p1 + setback[1] * s1 / np.linalg.norm(s1)
-    return p0, p1
-
-
-def _plate_bottom(
-    geo: PanelGeometry,
-    e: int,
-    f: int,
-    lines: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-    r_top: float,
-    r_bot: float,
-    notes: list[str] | None,
-) -> float:
-    """The plate's lower level: ``r_bot``, or higher where its two end lines cross before it.
-
-    Both end lines lie in ``sigma_e``; behind the panels the plate must stop before
-    their crossing (three quarters of the way there).
-    """
-    p0, w0, p1, w1 = lines
-    st, *_ = np.linalg.lstsq(np.stack([w0, -w1], axis=1), p1 - p0, rcond=None)
-    if st[0] >= 0:
-        return r_bot
-    X = p0 + st[0] * w0
-    if geo.radius is None:
-        lvl = float((X - geo.mesh.vertices[geo.center_vertex[f]]) @ geo.axis[f])
-    else:
-        lvl = float(np.linalg.norm(X - geo.centers[f]))
-    if lvl > r_bot - 0.25 * (r_top - lvl):
-        r_bot = lvl + 0.25 * (r_top - lvl)
-        log.debug("support plate %d: its node axes cross %.3g behind the panels", e + 1,
-                  r_top - lvl)  # fmt: skip
-        if notes is not None:
-            notes.append("shallow")
-    return r_bot
-
-
-def _flat_plate_wire(
-    geo: PanelGeometry,
-    e: int,
-    f: int,
-    lines: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-    levels: tuple[float, float],
-    width: float,
-) -> cq.Wire:
-    """Planar limit: the plate outline between the levels along the panel axis."""
-    import cadquery as cq
-
-    p0, w0, p1, w1 = lines
-    r_top, r_bot = levels
-    u = geo.plane_normal[e]
-    a = geo.axis[f]
-    x0 = geo.mesh.vertices[geo.center_vertex[f]]
-
-    def at(p: FloatArray, w: FloatArray, lvl: float) -> FloatArray:
-        return np.asarray(p + ((lvl - (p - x0) @ a) / (w @ a)) * w)
-
-    # the plate's top corners at +-w/2 off sigma_e must stay behind both panels' planes
-    top = r_top - width / 2 * abs(float(u @ a))
-    pts = [at(p0, w0, r_bot), at(p0, w0, top), at(p1, w1, top), at(p1, w1, r_bot)]
-    return cq.Wire.makePolygon([cq.Vector(*map(float, x)) for x in pts], close=True)
-
-
-def _sphere_plate_wire(
-    geo: PanelGeometry,
-    e: int,
-    f: int,
-    lines: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-    levels: tuple[float, float],
-    width: float,
-) -> cq.Wire:
-    """The plate outline: two end lines and two arcs of circles of ``sigma_e`` about c."""
-    import cadquery as cq
-
-    p0, w0, p1, w1 = lines
-    r_top, r_bot = levels
-    u = geo.plane_normal[e]
-    d = float(geo.plane_offset[e])
-    c = geo.centers[f]
-    m = c + (d - u @ c) * u  # centre of the circles in sigma_e
-
-    def on(p: FloatArray, w: FloatArray, r: float) -> FloatArray:
-        return line_sphere(p[None], w[None], c[None], r)[0]
-
-    def mid(x: FloatArray, y: FloatArray, r: float) -> FloatArray:
-        rr = math.sqrt(max(r * r - float((m - c) @ (m - c)), 0.0))
-        v = (x + y) / 2 - m
-        return np.asarray(m + rr * v / np.linalg.norm(v))
-
-    # Extruded +-w/2 along u, a point of the top arc moves from radius r to
-    # sqrt(r^2 + 2 h s + s^2) (h = distance of sigma_e from c): shrink r so the whole
-    # plate stays inside the inner sphere of both panels (mirror images in sigma_e).
-    h = abs(float(d - u @ c))
-    delta = width / 2
-    r_top = math.sqrt(r_top**2 - 2 * h * delta - delta**2)
-    a0t, a1t = on(p0, w0, r_top), on(p1, w1, r_top)
-    a0b, a1b = on(p0, w0, r_bot), on(p1, w1, r_bot)
-    V = lambda x: cq.Vector(*map(float, x))  # noqa: E731
-    edges = [
-        cq.Edge.makeLine(V(a0b), V(a0t)),
-        cq.Edge.makeThreePointArc(V(a0t), V(mid(a0t, a1t, r_top)), V(a1t)),
-        cq.Edge.makeLine(V(a1t), V(a1b)),
-        cq.Edge.makeThreePointArc(V(a1b), V(mid(a0b, a1b, r_bot)), V(a0b)),
-    ]
-    return cq.Wire.assembleEdges(edges)
+        c, r, sw = arc_center(a, b, float(B[k]))
+        t = math.atan2(a[1] - c[1], a[0] - c[0]) + sw / 2
+        mid = (c[0] + r * math.cos(t), c[1] + r * math.sin(t))
+        edges.append(cq.Edge.makeThreePointArc(V(a), V(mid), V(b)))
+    n = fr.normal
+    nv = cq.Vector(*map(float, n))
+    inner = [cq.Wire.makeCircle(float(r), V((x, y)), nv) for x, y, r in plate.holes]
+    face = cq.Face.makeFromWires(cq.Wire.assembleEdges(edges), inner)
+    face = face.translate(cq.Vector(*map(float, -n * plate.thickness / 2)))
+    solid = cq.Solid.extrudeLinear(face, cq.Vector(*map(float, n * plate.thickness)))
+    return _one_solid(solid, f"support {plate.name}")
 
 
 def support_solid(
@@ -435,28 +272,17 @@ def support_solid(
     e: int,
     depth: float,
     width: float,
-    setback: FloatArray | None = None,
+    *,
+    clearance: float = 0.2,
+    hole_diameter: float = 3.0,
     notes: list[str] | None = None,
 ) -> cq.Solid:
-    """The support plate of edge e of D: thickness ``width`` centred on ``sigma_e``.
-
-    Where the plate is shortened (a short edge) or made shallower (its two node
-    axes cross less than ``depth`` behind the panels) a note is appended to ``notes``.
-    """
-    import cadquery as cq
-
-    if setback is None:
-        setback = plate_end_clearance(geo, width)[e]
-    f, end0, end1 = _plate_end_lines(geo, e)
-    p0, p1 = _set_back(e, end0, end1, setback, notes)
-    lines = (p0, end0[1], p1, end1[1])
-    inner, outer = geo.radii
-    r_top = min(inner, outer)
-    r_bot = _plate_bottom(geo, e, f, lines, r_top, r_top - depth, notes)
-    make_wire = _flat_plate_wire if geo.radius is None else _sphere_plate_wire
-    wire = make_wire(geo, e, f, lines, (r_top, r_bot), width)
-    u = geo.plane_normal[e]
-    face = cq.Face.makeFromWires(wire)
-    face = face.translate(cq.Vector(*map(float, -u * width / 2)))
-    plate = cq.Solid.extrudeLinear(face, cq.Vector(*map(float, u * width)))
-    return _one_solid(plate, f"support {e + 1}")
+    """The support plate of edge e of D: thickness ``width`` centred on ``sigma_e``, slotted
+    at its nodes (:func:`fabkit.plates.flat_plates`); its notes ("shallow", "short", ...)
+    are appended to ``notes``."""
+    plate = flat_plates(
+        geo, depth, width, clearance=clearance, hole_diameter=hole_diameter, edges=[e]
+    ).plates[0]
+    if notes is not None:
+        notes.extend(plate.notes)
+    return plate_solid(plate)

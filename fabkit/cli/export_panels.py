@@ -1,9 +1,13 @@
 """``fabkit export panels MESH --out DIR``: spherical panels of one radius, supports (§6.1).
 
-Writes ``P0001.step`` ... (one solid per panel), ``panels.step`` (an assembly of
-panels and support plates, named and coloured), ``panels.stl`` (preview),
-``panels.json`` and ``panels.png`` (panels coloured by their largest kink,
-spherical vs flat). A mesh that is not a C-mesh within ``--tol`` is refused. The
+Writes ``P0001.step`` ... (one solid per panel, product named P0001; with
+``--frame local|both`` also ``P0001.local.step`` in the panel's own frame),
+``panels.step`` (an assembly of panels and support plates, named and coloured),
+``panels.stl`` (one closed body per panel and plate), ``panels.json``,
+``panels.png`` (panels coloured by their largest kink, spherical vs flat, and the
+supports) and ``strips.png`` (the strips along the normals with the hinges). With
+``--supports``: the flat, slotted plates nested on sheets (``plates-NNN.dxf`` +
+``.svg``) and the connector table (``connectors.csv``, ``connectors.md``). A mesh that is not a C-mesh within ``--tol`` is refused. The
 mesh is converted to millimetres first; a mesh in an unknown unit is refused.
 """
 
@@ -64,6 +68,36 @@ def register(what: argparse._SubParsersAction) -> None:
         "--gap", type=float, default=0.0, help="joint width between neighbouring panels (mm)"
     )
     p.add_argument(
+        "--frame",
+        choices=("assembly", "local", "both"),
+        default="assembly",
+        help="per-panel STEP files in assembly coordinates (P0001.step), in the panel's local "
+        "frame for CAM (P0001.local.step, the transform in panels.json), or both",
+    )
+    p.add_argument(
+        "--clearance",
+        type=float,
+        default=0.2,
+        metavar="C",
+        help="slot width of the support plates = plate thickness + C (default 0.2 mm)",
+    )
+    p.add_argument(
+        "--fixing-holes",
+        type=float,
+        default=3.0,
+        metavar="D",
+        help="diameter of the two fixing holes per support plate (default 3 mm; 0: none)",
+    )
+    p.add_argument(
+        "--sheet",
+        metavar="WxH",
+        default="600x400",
+        help="sheet size for the support-plate DXFs, mm (default 600x400)",
+    )
+    p.add_argument(
+        "--spacing", type=float, default=5.0, help="gap between nested plates, mm (default 5)"
+    )
+    p.add_argument(
         "--tol", type=float, default=1e-6, help="C-mesh tolerance relative to the edge length"
     )
     add_quiet(p)
@@ -71,10 +105,17 @@ def register(what: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..panel_cad import export_panels
+    from ..nesting import parse_sheet
+    from ..panel_cad import PlateOptions, export_panels
     from ..panels import panel_geometry
 
     check_out_dir(args.out, (args.mesh,))  # before any work
+    plate_opt = PlateOptions(
+        clearance=args.clearance,
+        hole_diameter=args.fixing_holes,
+        sheet=parse_sheet(args.sheet),
+        spacing=args.spacing,
+    )
     try:
         mesh = solver.read(args.mesh).to_units("mm")
     except UnitError as exc:
@@ -92,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
         Path(args.out),
         supports=args.supports,
         support_width=args.support_width,
+        frame=args.frame,
+        plate_options=plate_opt,
         protect=(args.mesh,),
     )
     s = res.summary

@@ -21,6 +21,9 @@ def stage(out: Path, mesh: Any) -> list[str]:
         f"on D: max {s.flat_max_kink_deg:.2f} deg, mean {s.flat_mean_kink_deg:.2f} deg",
         f"torsion-free residual {s.torsion_residual:.1e} mm; solids {res.seconds_solids:.1f}"
         f" s, STEP {res.seconds_step:.1f} s, all files {res.seconds:.1f} s",
-        f"files: P0001.step ... P{res.n_panels:04d}.step, panels.step, panels.stl, panels.json, "
-        f"panels.png in {res.out_dir}",
+        f"files: P0001.step ... P{res.n_panels:04d}.step, panels.step, panels.stl (one closed "
+        f"body per panel and plate), panels.json, panels.png, strips.png in {res.out_dir}",
+        f"support plates flat and slotted (egg-crate nodes): "
+        f"{len(res.document['plates']['sheets'])} DXF sheet(s) plates-NNN.dxf, "
+        "connectors.csv / connectors.md",
     ]
