@@ -329,13 +329,17 @@ def _levels(
         f = int(geo.edge_faces[e, 0])
         lv = _level(geo, f)
         u, d = geo.plane_normal[e], float(geo.plane_offset[e])
+        h = abs(d - float(u @ lv.c))
         if lv.spherical:
             # the plate's faces at +-W/2 must stay inside the inner sphere of both panels
-            h = abs(d - float(u @ lv.c))
             top[e] = math.sqrt(r_top**2 - 2 * h * delta - delta**2)
         else:
             top[e] = r_top - delta * abs(float(u @ lv.a))
         bot[e] = r_top - depth
+        if lv.spherical and bot[e] < h + 0.25 * (top[e] - h):
+            # the circle of sigma_e at that depth would not exist: stop above its centre
+            bot[e] = h + 0.25 * (top[e] - h)
+            shallow.append(plate_names(n_e)[e])
         P, W, _ = _projected_axes(geo, e)
         st, *_ = np.linalg.lstsq(np.stack([W[0], -W[1]], axis=1), P[1] - P[0], rcond=None)
         if st[0] < 0:  # the end lines cross behind the panels
@@ -343,6 +347,7 @@ def _levels(
             if lvl > bot[e] - 0.25 * (top[e] - lvl):
                 bot[e] = lvl + 0.25 * (top[e] - lvl)
                 shallow.append(plate_names(n_e)[e])
+    shallow = sorted(set(shallow))
     return top, bot, shallow
 
 
@@ -442,6 +447,39 @@ def _outline(
     return c, ring
 
 
+def _span(p: _PlateIn, lv: _Level, frame: PlateFrame, x: float) -> tuple[float, float]:
+    """The plate's bottom and top y at plate coordinate x."""
+    q = frame.origin + x * frame.ex
+    lo = frame.to_2d(lv.hit(q, -frame.ey, p.bot)[None])[0, 1]
+    hi = frame.to_2d(lv.hit(q, frame.ey, p.top)[None])[0, 1]
+    return float(lo), float(hi)
+
+
+def _holes(
+    p: _PlateIn, lv: _Level, frame: PlateFrame, length: float, outer: Contour
+) -> FloatArray | None:
+    """Fixing holes ``(h, 3)`` ``1.5 d`` below the top edge: two (a quarter of the length
+    from the ends, moved inwards until they clear the outline by d / 2), or one in the
+    middle of a short plate; None if there is no room."""
+    ring = polygon(outer, tol=0.01)
+    dh = p.hole
+    rows: list[tuple[float, float, float]] = []
+    for x, step in ((0.25 * length, 0.5 * dh), (0.75 * length, -0.5 * dh)):
+        for _ in range(8):
+            y = _span(p, lv, frame, x)[1] - 1.5 * dh
+            if _distance(ring, np.array([x, y])) >= dh:
+                rows.append((x, y, dh / 2))
+                break
+            x += step
+    if len(rows) == 2 and rows[1][0] - rows[0][0] >= 2 * dh:
+        return np.array(rows)
+    x = 0.5 * length
+    y = _span(p, lv, frame, x)[1] - 1.5 * dh
+    if _distance(ring, np.array([x, y])) >= dh:
+        return np.array([(x, y, dh / 2)])
+    return None
+
+
 def _holes_and_label(
     name: str,
     p: _PlateIn,
@@ -451,41 +489,20 @@ def _holes_and_label(
     notes: list[str],
 ) -> tuple[FloatArray, list[Contour]]:
     """Fixing holes near the top edge (two, or one on a short plate) and the engraved name."""
-
-    def span(x: float) -> tuple[float, float]:
-        q = frame.origin + x * frame.ex
-        lo = frame.to_2d(lv.hit(q, -frame.ey, p.bot)[None])[0, 1]
-        hi = frame.to_2d(lv.hit(q, frame.ey, p.top)[None])[0, 1]
-        return float(lo), float(hi)
-
     length, outer = geom
-    ring = polygon(outer, tol=0.01)
     holes = np.zeros((0, 3))
-    dh = p.hole
-    room = 0.4 * length
-    if dh > 0:
-        rows: list[tuple[float, float, float]] = []
-        for x, step in ((0.25 * length, 0.5 * dh), (0.75 * length, -0.5 * dh)):
-            for _ in range(8):  # move inwards until the hole clears the outline by d / 2
-                y = span(x)[1] - 1.5 * dh
-                if _distance(ring, np.array([x, y])) >= dh:
-                    rows.append((x, y, dh / 2))
-                    break
-                x += step
-        if len(rows) == 2 and rows[1][0] - rows[0][0] >= 2 * dh:
-            holes = np.array(rows)
-        else:  # a short plate: one hole in the middle
-            x = 0.5 * length
-            y = span(x)[1] - 1.5 * dh
-            if _distance(ring, np.array([x, y])) >= dh:
-                holes = np.array([(x, y, dh / 2)])
-            else:
-                notes.append("no holes")
-    lo, hi = span(0.5 * length)
+    if p.hole > 0:
+        found = _holes(p, lv, frame, length, outer)
+        if found is None:
+            notes.append("no holes")
+        else:
+            holes = found
+    lo, hi = _span(p, lv, frame, 0.5 * length)
     h = min(5.0, 0.25 * (hi - lo))
-    if len(holes) and lo + 0.15 * (hi - lo) + h > float(holes[:, 1].min()) - dh:
+    room = 0.4 * length
+    if len(holes) and lo + 0.15 * (hi - lo) + h > float(holes[:, 1].min()) - p.hole:
         # the label would reach the holes: keep it between them (or give up)
-        room = min(room, float(np.ptp(holes[:, 0])) - 2 * dh)
+        room = min(room, float(np.ptp(holes[:, 0])) - 2 * p.hole)
     if label_width(name, h) > room:
         h *= room / label_width(name, h)
     if h < 1.0:

@@ -7,8 +7,9 @@ Writes ``P0001.step`` ... (one solid per panel, product named P0001; with
 ``panels.png`` (panels coloured by their largest kink, spherical vs flat, and the
 supports) and ``strips.png`` (the strips along the normals with the hinges). With
 ``--supports``: the flat, slotted plates nested on sheets (``plates-NNN.dxf`` +
-``.svg``) and the connector table (``connectors.csv``, ``connectors.md``). A mesh that is not a C-mesh within ``--tol`` is refused. The
-mesh is converted to millimetres first; a mesh in an unknown unit is refused.
+``.svg``) and the connector table (``connectors.csv``, ``connectors.md``). A mesh
+that is not a C-mesh within ``--tol`` is refused. The mesh is converted to
+millimetres first; a mesh in an unknown unit is refused.
 """
 
 from __future__ import annotations

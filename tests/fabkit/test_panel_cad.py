@@ -277,7 +277,8 @@ def test_assembly_json_stl_png(exported) -> None:  # type: ignore[no-untyped-def
     for c in assy.children:
         assert c.obj.isValid()
     doc = json.loads((out / "panels.json").read_text())
-    assert list(doc) == ["units", "radius", "thickness", "panels", "summary"]
+    # "plates": the flat support plates, present with supports (tests/fabkit/test_plates.py)
+    assert list(doc) == ["units", "radius", "thickness", "panels", "summary", "plates"]
     assert doc["summary"]["count"] == geo.n_panels
     assert doc["summary"]["supports"]["count"] == n_edges
     assert all((out / p["file"]).is_file() for p in doc["panels"])
@@ -401,8 +402,8 @@ def test_deep_supports_stop_where_node_axes_cross(
     geo = panel_geometry(off8, thickness=T)
     notes: list[str] = []
     e = int(np.flatnonzero((geo.edge_faces >= 0).all(axis=1))[0])
-    plate = support_solid(geo, e, 5000.0, 2.0, np.zeros(2), notes)
-    assert notes == ["shallow"] and plate.isValid()
+    plate = support_solid(geo, e, 5000.0, 2.0, notes=notes)
+    assert "shallow" in notes and plate.isValid()
     # the plate is still behind the panels and inside the sphere it hangs from
     r = np.linalg.norm(
         np.array([v.toTuple() for v in plate.Vertices()]) - geo.centers[geo.edge_faces[e, 0]],

@@ -94,7 +94,7 @@ def test_a_failure_while_writing_leaves_the_folder_as_it_was(
     out = tmp_path / "out"
     export_panels(panel_geometry(off6, thickness=T), out, stl=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    assert len(before) == 8 + 3
+    assert len(before) == 8 + 4  # panels.step, .json, .png, strips.png
 
     def broken(*args: object, **kwargs: object) -> None:
         raise OSError(28, "No space left on device")
@@ -131,7 +131,15 @@ def test_typed_summary_and_result(off6: solver.CMesh, tmp_path: Path) -> None:
     assert s.diagonal == "even" and s.side == "in"
     assert (s.inner_radius, s.outer_radius) == pytest.approx((geo.radius - T, geo.radius))
     d = res.to_dict()
-    assert d["files"] == [*(f"P{i:04d}.step" for i in range(1, 9)), "panels.step", "panels.json"]
+    assert d["files"] == [
+        *(f"P{i:04d}.step" for i in range(1, 9)),
+        "panels.step",
+        "panels.json",
+        "connectors.csv",
+        "connectors.md",
+        "plates-001.dxf",
+        "plates-001.svg",
+    ]
     assert d["summary"] == doc["summary"] and d["n_supports"] == s.supports.count
     json.dumps(d, allow_nan=False)
 
