@@ -1,4 +1,10 @@
-"""The panel export: ``P0001.step`` ..., ``panels.step``, ``.stl``, ``.json`` and ``.png`` (§6.1).
+"""The panel export: ``P0001.step`` ..., ``panels.step``, ``.stl``, ``.json``, ``.png`` (§6.1).
+
+Per-panel STEP files carry the panel's name as their product (XCAF), in the
+assembly frame and/or the panel's local frame (:func:`local_frames`);
+``panels.stl`` holds one closed body per solid (:func:`body_stl`); with supports
+the flat plates are nested onto ``plates-NNN.dxf`` sheets (:mod:`fabkit.plates`,
+:mod:`fabkit.nesting`, :mod:`fabkit.dxf`) beside the connector table.
 
 :func:`export_panels` builds and checks every solid first (:mod:`fabkit.panel_solids`,
 CadQuery imported when called, so ``import fabkit`` stays light), then writes all

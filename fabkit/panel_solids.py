@@ -22,13 +22,9 @@ OCCT, so every tool is a finite solid):
 Every solid is checked: valid, exactly one solid; otherwise :class:`PanelError`
 names the panel.
 
-Support plate of edge e: a plate of thickness w centred on ``sigma_e``, in the
-plane region bounded by the two node axes at the ends of e and by the circles of
-``sigma_e`` with the spheres of radius ``r_top`` (the inner face of the panels,
-lowered so that the plate faces at ``±w/2`` stay behind the panels) and
-``r_top - depth``. Its ends stop ``w/2 cot(alpha/2)`` before the node axis
-(alpha: the smallest angle to another plate at that node), so plates meeting
-at a node do not overlap.
+Support plate of edge e: the flat, slotted plate of :func:`fabkit.plates.flat_plates`
+(its outline, fixing holes and slots in the plane sigma_e) extruded ``±w/2`` about
+``sigma_e`` (:func:`plate_solid`), so the 3D plates are exactly the cut parts.
 """
 
 from __future__ import annotations

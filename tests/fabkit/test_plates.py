@@ -379,3 +379,24 @@ def test_plate_options_are_checked(geo) -> None:  # type: ignore[no-untyped-def]
             flat_plates(geo, DEPTH, W, **kw)  # type: ignore[arg-type]
     with pytest.raises(PanelError, match="`frame` must be"):
         export_panels(geo, "/nonexistent/never", frame="world")  # type: ignore[arg-type]
+
+
+def test_cli_frame_local_and_plate_options(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from fabkit.cli import main
+
+    k = solver.offset(solver.knet(5, 5, length=20.0, step=0.1, angle=80.0), -60.0)
+    mesh = solver.write(k, tmp_path / "m.cmesh.json")
+    out = tmp_path / "out"
+    bad = ["export", "panels", str(mesh), "--out", str(out), "--supports", "8"]
+    assert main([*bad, "--sheet", "600by400"]) == 2
+    assert capsys.readouterr().err.startswith("error: sheet size must look like 600x400")
+    assert not out.exists()
+    args = [*bad, "--frame", "local", "--sheet", "300x200", "--clearance", "0.3"]
+    assert main([*args, "--fixing-holes", "0", "--thickness", "4"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert "P0001.local.step" in names and "P0001.step" not in names
+    assert {"plates-001.dxf", "connectors.csv", "strips.png", "panels.stl"} <= names
+    doc = json.loads((out / "panels.json").read_text())
+    assert doc["panels"][0]["file"] == doc["panels"][0]["local_file"] == "P0001.local.step"
+    assert doc["plates"]["slot_width"] == pytest.approx(4.3)
+    assert all(p["holes"] == 0 for p in doc["plates"]["plates"])
