@@ -98,9 +98,9 @@ class ExportResult:
 
 #: Timestamp written into every STEP header, so that the same input gives the same bytes
 #: (OCCT writes the current time; ``SOURCE_DATE_EPOCH`` overrides, as for reproducible builds).
-#: OCCT also numbers products and assembly usages with per-process counters, so panel files
-#: are byte-identical between runs of the same command, not between exports within one
-#: process; the assembly's colour styles come out in an order that varies between runs.
+#: The per-panel files are named through XCAF, without OCCT's per-process product counter,
+#: so they are byte-identical between exports, also within one process; the assembly's
+#: colour styles come out in an order that varies between runs.
 _STEP_TIME_RE = re.compile(rb"(FILE_NAME\('[^']*',')[0-9T:\-]+(')")
 
 

@@ -297,6 +297,15 @@ def step_solid(path: Path) -> Any:
     return cq.importers.importStep(str(path)).val()
 
 
+def test_panel_files_are_byte_identical_within_one_process(exported, geo, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Named through XCAF, the files no longer carry OCCT's per-process product counter."""
+    _, out = exported
+    again = tmp_path / "again"
+    export_panels(geo, again, stl=False, png=False, frame="both")
+    for name in ("P0001.step", "P0008.step", "P0003.local.step"):
+        assert (again / name).read_bytes() == (out / name).read_bytes(), name
+
+
 def shape_points(path: Path) -> tuple[np.ndarray, float]:
     shape = step_solid(path)
     assert shape.isValid()
