@@ -49,7 +49,15 @@ from .plates import PlateSet, flat_plates
 if TYPE_CHECKING:  # pragma: no cover
     import cadquery as cq
 
-__all__ = ["ExportResult", "export_panels", "panel_solid", "support_solid"]
+__all__ = [
+    "ExportResult",
+    "PlateOptions",
+    "export_panels",
+    "local_frames",
+    "panel_solid",
+    "plate_solid",
+    "support_solid",
+]
 
 log = logging.getLogger(__name__)
 
@@ -249,27 +257,30 @@ def write_named_step(shape: cq.Shape, path: Path, name: str) -> None:
 def body_stl(
     bodies: Sequence[tuple[str, cq.Shape]], tolerance: float = 0.05, angular: float = 0.5
 ) -> str:
-    """ASCII STL with one named ``solid`` per body, each tessellated on its own (closed).
+    """ASCII STL with one named ``solid`` per body, each meshed and written on its own.
 
-    ``tolerance`` (mm) and ``angular`` (rad) bound the chord error: 0.05 mm on the
-    panels' spheres, fixing holes as 13-gons (a preview, not a cut file).
+    Each body is meshed by ``BRepMesh_IncrementalMesh`` (chord error ``tolerance``
+    mm, ``angular`` rad: 0.05 mm on the panels' spheres, fixing holes as 13-gons; a
+    preview, not a cut file) and written by OCCT's STL writer, so its triangles
+    share the nodes of its own face boundaries: a closed body per solid.
     """
+    import tempfile
+
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.StlAPI import StlAPI_Writer
+
     out: list[str] = []
-    for name, shape in bodies:
-        verts, tris = shape.tessellate(tolerance, angular)
-        V = np.array([v.toTuple() for v in verts], dtype=np.float64)
-        T = np.array(tris, dtype=np.int64).reshape(-1, 3)
-        n = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-        txt = [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in V.tolist()]
-        nrm = [f"{x:.6g} {y:.6g} {z:.6g}" for x, y, z in n.tolist()]
-        out.append(f"solid {name}\n")
-        out.extend(
-            f" facet normal {nrm[k]}\n  outer loop\n   vertex {txt[a]}\n   vertex {txt[b]}\n"
-            f"   vertex {txt[c]}\n  endloop\n endfacet\n"
-            for k, (a, b, c) in enumerate(T.tolist())
-        )
-        out.append(f"endsolid {name}\n")
+    writer = StlAPI_Writer()
+    writer.ASCIIMode = True
+    with tempfile.TemporaryDirectory(prefix="fabkit-stl-") as tmp:
+        f = Path(tmp) / "body.stl"
+        for name, shape in bodies:
+            BRepMesh_IncrementalMesh(shape.wrapped, tolerance, False, angular, False)
+            if not writer.Write(shape.wrapped, str(f)):
+                raise PanelError(f"panels.stl: OCCT could not write the body {name}")
+            lines = f.read_text().splitlines()
+            body = "\n".join(lines[1:-1])  # between "solid" and "endsolid"
+            out.append(f"solid {name}\n{body}\nendsolid {name}\n")
     return "".join(out)
 
 

@@ -128,16 +128,18 @@ def test_plates_slot_together_without_overlap(geo, plates) -> None:  # type: ign
         assert s.isValid()
     for _, (pa, _ka), (pb, _kb) in slot_pairs(geo, plates):
         a, b = solids[pa.index], solids[pb.index]
+        # no overlap (the slot bottoms touch at the node mid-point, as in an egg-crate)
         assert a.intersect(b).Volume() < 1e-9
         # as close as the clearance: the slot is W + C wide, the crossing plate W thick
         dist = BRepExtrema_DistShapeShape(a.wrapped, b.wrapped)
-        assert dist.Value() <= C / 2 + 1e-6
-    # neither do plates of one family meeting at a node overlap
+        assert dist.IsDone() and dist.Value() <= C / 2 + 1e-6
+    # plates of one family meeting at a node touch at their corners without overlap
     for members in node_plates(geo):
         for i in range(len(members)):
             for j in range(i + 1, len(members)):
-                v = solids[members[i][0]].intersect(solids[members[j][0]]).Volume()
-                assert v < 1e-9
+                ea, eb = members[i][0], members[j][0]
+                if geo.diagonal.edge_family[ea] == geo.diagonal.edge_family[eb]:
+                    assert solids[ea].intersect(solids[eb]).Volume() < 1e-9
 
 
 def test_frame_maps_the_cut_part_onto_its_plane(geo, plates) -> None:  # type: ignore[no-untyped-def]
