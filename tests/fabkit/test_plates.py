@@ -71,7 +71,18 @@ def slot_pairs(geo, plates):  # type: ignore[no-untyped-def]
                 yield n, a, b
 
 
-def test_slot_pairs_of_each_node_coincide_in_3d(geo, plates) -> None:  # type: ignore[no-untyped-def]
+@pytest.fixture(scope="module", params=["knet-offset", "knet-planar", "demo"])
+def any_plates(request, geo, plates):  # type: ignore[no-untyped-def]
+    """The plates of the 6 x 6 offset, of a planar K-net (R = inf) and of the demo mesh."""
+    if request.param == "knet-offset":
+        return geo, plates
+    mesh = solver.knet(8, 8, length=20.0) if request.param == "knet-planar" else solver.demo_mesh()
+    g = panel_geometry(mesh, thickness=T)
+    return g, flat_plates(g, DEPTH, W, clearance=C, hole_diameter=2.0)
+
+
+def test_slot_pairs_of_each_node_coincide_in_3d(any_plates) -> None:  # type: ignore[no-untyped-def]
+    geo, plates = any_plates
     scale = float(np.abs(geo.diagonal.vertices).max())
     tol = 1e-9 * scale
     pairs = list(slot_pairs(geo, plates))
