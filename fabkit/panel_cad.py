@@ -185,7 +185,7 @@ def panel_assembly(
 #: export and its previews are removed when the new files are in place, so a folder never
 #: holds the panels of two runs
 OWNED = (
-    r"^(P\d{4,}(\.local)?\.step|panels\.(step|stl|json|png)|strips\.png"
+    r"^(P\d{4,}(\.local)?\.step|panels\.(step|stl|json|png)|panels-strips\.png"
     r"|plates-\d{3,}\.(dxf|svg)|connectors\.(csv|md))$"
 )
 
@@ -293,7 +293,7 @@ def _outputs(
     asm = [f"{n}.step" for n in names] if frame != "local" else []
     loc = [f"{n}.local.step" for n in names] if frame != "assembly" else []
     extra = ["panels.step", *["panels.stl"] * stl, "panels.json", *["panels.png"] * png]
-    extra += ["strips.png"] * png
+    extra += ["panels-strips.png"] * png
     if supports:
         extra += ["connectors.csv", "connectors.md"]
     return asm, loc, extra
@@ -347,7 +347,7 @@ def export_panels(
         Plate thickness, default the panel thickness.
     stl, png : bool
         Also write ``panels.stl`` (one closed body per panel and plate) and the
-        pictures ``panels.png`` and ``strips.png``.
+        pictures ``panels.png`` and ``panels-strips.png``.
     frame : "assembly", "local" or "both"
         Per-panel STEP files in assembly coordinates (``P0001.step``), in the
         panel's local frame (``P0001.local.step``, :func:`local_frames`; the
@@ -392,7 +392,7 @@ def export_panels(
         stage.write_json("panels.json", doc)
         if png:
             plot_kinks(geo, paths["panels.png"], plates=plates)
-            plot_strip_model(geo, paths["strips.png"])
+            plot_strip_model(geo, paths["panels-strips.png"])
     t3 = time.perf_counter()
     log.info(
         "%d panels, %d supports: solids %.2f s, STEP %.2f s, total %.2f s",
@@ -483,7 +483,7 @@ def _write_connectors(stage: OutputFolder, geo: PanelGeometry, plates: PlateSet)
 
 
 def plot_strip_model(geo: PanelGeometry, path: Path) -> Path:
-    """``strips.png``: the strips of the mesh standing along the normals, with the hinges."""
+    """``panels-strips.png``: the strips of the mesh standing along the normals, with the hinges."""
     from .strip_model import plot_strips, strip_model
 
     model = strip_model(geo.mesh)

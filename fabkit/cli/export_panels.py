@@ -5,7 +5,7 @@ Writes ``P0001.step`` ... (one solid per panel, product named P0001; with
 ``panels.step`` (an assembly of panels and support plates, named and coloured),
 ``panels.stl`` (one closed body per panel and plate), ``panels.json``,
 ``panels.png`` (panels coloured by their largest kink, spherical vs flat, and the
-supports) and ``strips.png`` (the strips along the normals with the hinges). With
+supports) and ``panels-strips.png`` (the strips along the normals with the hinges). With
 ``--supports``: the flat, slotted plates nested on sheets (``plates-NNN.dxf`` +
 ``.svg``) and the connector table (``connectors.csv``, ``connectors.md``). A mesh
 that is not a C-mesh within ``--tol`` is refused. The mesh is converted to

@@ -94,7 +94,7 @@ def test_a_failure_while_writing_leaves_the_folder_as_it_was(
     out = tmp_path / "out"
     export_panels(panel_geometry(off6, thickness=T), out, stl=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    assert len(before) == 8 + 4  # panels.step, .json, .png, strips.png
+    assert len(before) == 8 + 4  # panels.step, .json, .png, panels-strips.png
 
     def broken(*args: object, **kwargs: object) -> None:
         raise OSError(28, "No space left on device")

@@ -417,7 +417,7 @@ def test_cli_frame_local_and_plate_options(tmp_path: Path, capsys) -> None:  # t
     assert main([*args, "--fixing-holes", "0", "--thickness", "4"]) == 0
     names = {p.name for p in out.iterdir()}
     assert "P0001.local.step" in names and "P0001.step" not in names
-    assert {"plates-001.dxf", "connectors.csv", "strips.png", "panels.stl"} <= names
+    assert {"plates-001.dxf", "connectors.csv", "panels-strips.png", "panels.stl"} <= names
     doc = json.loads((out / "panels.json").read_text())
     assert doc["panels"][0]["file"] == doc["panels"][0]["local_file"] == "P0001.local.step"
     assert doc["plates"]["slot_width"] == pytest.approx(4.3)

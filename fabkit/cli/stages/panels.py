@@ -22,7 +22,7 @@ def stage(out: Path, mesh: Any) -> list[str]:
         f"torsion-free residual {s.torsion_residual:.1e} mm; solids {res.seconds_solids:.1f}"
         f" s, STEP {res.seconds_step:.1f} s, all files {res.seconds:.1f} s",
         f"files: P0001.step ... P{res.n_panels:04d}.step, panels.step, panels.stl (one closed "
-        f"body per panel and plate), panels.json, panels.png, strips.png in {res.out_dir}",
+        f"body per panel and plate), panels.json, panels.png, panels-strips.png in {res.out_dir}",
         f"support plates flat and slotted (egg-crate nodes): "
         f"{len(res.document['plates']['sheets'])} DXF sheet(s) plates-NNN.dxf, "
         "connectors.csv / connectors.md",
