@@ -278,9 +278,10 @@ def body_stl(
             BRepMesh_IncrementalMesh(shape.wrapped, tolerance, False, angular, False)
             if not writer.Write(shape.wrapped, str(f)):
                 raise PanelError(f"panels.stl: OCCT could not write the body {name}")
-            lines = f.read_text().splitlines()
-            body = "\n".join(lines[1:-1])  # between "solid" and "endsolid"
-            out.append(f"solid {name}\n{body}\nendsolid {name}\n")
+            text = f.read_text()
+            # the facets between OCCT's "solid" and "endsolid" lines, renamed
+            body = text[text.index("\n") + 1 : text.rindex("endsolid")]
+            out.append(f"solid {name}\n{body}endsolid {name}\n")
     return "".join(out)
 
 
