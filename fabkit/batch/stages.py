@@ -179,9 +179,9 @@ def panels(
 ) -> Figures:
     """Spherical panels and support plates as STEP solids (§6.1); writes ``<stage>/``.
 
-    Needs a quad C-mesh with circular collapse. OCCT numbers the products of a
-    STEP file per process, so panel files are byte-identical between runs of
-    one task, not between tasks that shared a worker process.
+    Needs a quad C-mesh with circular collapse. The per-panel STEP files are
+    byte-identical between runs; the assembly ``panels.step`` is not (OCCT writes
+    its colour styles in varying order).
     """
     import fabkit
 
