@@ -10,7 +10,9 @@
   kerf 0.2 mm; the demo's R = 538 mm score-line bands) scanned at 300 dpi; targets:
   length and radius within 0.1 %, hinge stations within 0.1 mm.
 * nodes: the demo model (240 nodes, l = 20 mm, the paper's as-built magnitudes) from
-  ``--views`` photos at 2400 x 1600 on ``--seeds`` seeds; targets: node 3-D rms <= 0.06 mm,
+  ``--views`` photos at 2400 x 1600 on ``--seeds`` seeds; targets: node 3-D rms <= 0.06 mm
+  (the reported positions against the truth carried into the report's design frame by the
+  report's own rule, ``NodesResult.to_design_frame``; also printed: against the board),
   edge std/l and sphericity std/l within 15 % of the truth (goal 5 %), <= 30 s for 20
   photos (measurement only; rendering is not timed).
 
@@ -33,6 +35,7 @@ import solver
 from scans.asbuilt import found_submesh, star_sphericity
 from scans.photo import BoardSpec, Camera, SynthCamera, calibrate, inspect_strips, measure_nodes
 from scans.photo.detect import detect_board
+from scans.photo.nodes_report import procrustes
 from scans.photo.scenes import synthesize_calibration, synthesize_nodes
 from scans.photo.strip_scenes import synthesize_strips
 
@@ -129,17 +132,20 @@ def bench_nodes(size: tuple[int, int], views: int, seeds: int) -> bool:
         )
         t_meas = time.perf_counter() - t
         r = res.to_dict()
-        T = np.array(r["registration"]["transform"])
+        f = res.found
         tw = np.array(syn.truth["marker_centres"])
-        truth = tw @ T[:3, :3].T + T[:3, 3]
-        err = np.linalg.norm(res.positions[res.found] - truth[res.found], axis=1)
+        # node error in the report's design frame: the reported positions against the truth
+        # carried into that frame by the report's own rule (rigid fit onto the design)
+        err = np.linalg.norm(res.positions[f] - res.to_design_frame(tw)[f], axis=1)
         rms = math.sqrt(float(np.mean(err**2)))
+        # against the board (the frame the photos were taken in): adds the board frame's own
+        # error, a rigid motion of the whole model against the board
+        e_b = np.linalg.norm(res.world_positions[f] - tw[f], axis=1)
+        board_rms = math.sqrt(float(np.mean(e_b**2)))
+        Tb = procrustes(tw[f], res.world_positions[f], np.ones(int(f.sum())))
+        tilt = math.degrees(math.acos(min(1.0, (np.trace(Tb[:3, :3]) - 1) / 2))) * 3600
         # the measurement error proper: after the best rigid fit onto the truth
-        from scans.photo.nodes_report import procrustes
-
-        tf = tw[res.found]
-        Tf = procrustes(tf, res.positions[res.found], np.ones(len(tf)))
-        e2 = np.linalg.norm(tf @ Tf[:3, :3].T + Tf[:3, 3] - res.positions[res.found], axis=1)
+        e2 = np.linalg.norm(tw[f] @ Tb[:3, :3].T + Tb[:3, 3] - res.world_positions[f], axis=1)
         fit_rms = math.sqrt(float(np.mean(e2**2)))
         # the truth on the faces and stars the photos measured (and on all of them)
         Tw = np.array(syn.truth["world_from_design"])
@@ -154,7 +160,8 @@ def bench_nodes(size: tuple[int, int], views: int, seeds: int) -> bool:
         rows.append((e_dev, s_dev, rms, t_meas))
         print(
             f"nodes seed {100 + seed}: {r['nodes']['found']}/{r['nodes']['total']} found, node "
-            f"rms {rms:.4f} mm (<= 0.06; best rigid fit {fit_rms:.4f}, stated sqrt(3) sigma "
+            f"rms {rms:.4f} mm (<= 0.06; best rigid fit {fit_rms:.4f}; against the board "
+            f'{board_rms:.4f}, model turned {tilt:.0f}" against it; stated sqrt(3) sigma '
             f"{math.sqrt(3) * r['nodes']['sigma']['rms']:.4f}), edge std/l "
             f"{r['edge_length']['std_rel']:.5f} (truth {m.edge_length.std_rel:.5f}, "
             f"{100 * e_dev:+.1f} %), sphericity std/l {r['sphericity']['std_rel']:.5f} "

@@ -195,10 +195,39 @@ def _add_nodes(ps: argparse._SubParsersAction) -> None:
     )
     n.add_argument("--min-views", type=int, default=2, help="photos a node must be seen in (2)")
     n.add_argument("--max-sigma", type=float, default=None, help="mm (default 0.01 l)")
+    n.add_argument(
+        "--scale-distance",
+        type=_scale_distance,
+        default=None,
+        metavar="ID1,ID2,MM",
+        help="the scale from a known distance between the centres of two node markers "
+        "(a calliper, or a scale bar with two markers) instead of the board's printed size",
+    )
+    n.add_argument(
+        "--scale-sigma",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="standard deviation of the known distance (0)",
+    )
     n.add_argument("--json", action="store_true", help="print report.json on stdout")
     _board_args(n, defaults=False)
     add_quiet(n)
     n.set_defaults(func=run_nodes)
+
+
+def _scale_distance(text: str) -> tuple[int, int, float]:
+    """``ID1,ID2,MM`` of ``--scale-distance``."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        i, j, d = int(parts[0]), int(parts[1]), float(parts[2])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected ID1,ID2,MM (two marker ids and their distance in mm), got {text!r}"
+        ) from None
+    return i, j, d
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -402,6 +431,8 @@ def run_nodes(args: argparse.Namespace) -> int:
         marker_size=msize,
         min_views=args.min_views,
         max_sigma=args.max_sigma,
+        scale_distance=args.scale_distance,
+        scale_sigma=args.scale_sigma,
     )
     files = res.write(args.out, inputs=[*args.images, args.design, args.camera])
     r = res.to_dict()

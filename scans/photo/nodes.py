@@ -270,6 +270,8 @@ def measure_nodes(
     names: Sequence[str] | None = None,
     min_views: int = 2,
     max_sigma: float | None = None,
+    scale_distance: tuple[int, int, float] | None = None,
+    scale_sigma: float = 0.0,
 ) -> NodesResult:
     """Measure the nodes of a built model from photos of its node markers (§6.2).
 
@@ -286,6 +288,12 @@ def measure_nodes(
     min_views : photos a marker must be seen in.
     max_sigma : nodes whose position sigma (largest axis) exceeds this are missing
         (default 0.01 l).
+    scale_distance : ``(i, j, D)``: the centres of the markers of nodes ``i`` and ``j`` are
+        ``D`` mm apart (measured with a calliper, or two markers on a scale bar); the scale
+        then comes from this distance instead of the board's printed size (a board printed
+        at the wrong scale, or of unknown size, still gives the camera poses and the frame).
+    scale_sigma : the standard deviation of ``D`` (mm), propagated with the photos' own
+        uncertainty of the distance into ``scale.sigma_rel`` and the node sigmas.
 
     Raises
     ------
@@ -310,6 +318,8 @@ def measure_nodes(
     sig_max = 0.01 * lbar if max_sigma is None else float(max_sigma)
     if len(images) == 0:
         raise PhotoError("no photos given")
+    if scale_distance is not None:
+        _check_known(scale_distance, scale_sigma, mesh.n_vertices)
     arrs, labels = _load_inputs(images, names, cam, camera_name)
     seen, poses = _detect_all(arrs, labels, spec, mdict, mesh.n_vertices, cam)
     if all(p is None for p in poses):
@@ -327,6 +337,11 @@ def measure_nodes(
             poses[k] = _pose_from_markers(cam, s, mk0, size)
     mk0 = _init_markers(cam, seen, poses, size, all_ids)
     adj, obs, nodes, used = _adjust_twice(cam, spec, seen, poses, mk0, size)
+    scale = None
+    if scale_distance is not None:
+        adj, obs, scale = _known_distance(
+            cam, obs, adj, nodes, size, scale_distance, scale_sigma, mesh.n_vertices
+        )
     return _finish(
         cam,
         mesh,
@@ -347,6 +362,126 @@ def measure_nodes(
         mdict,
         size,
         design,
+        scale,
+    )
+
+
+def _pair_distance(adj: Adjustment, a: int, b: int) -> tuple[float, float]:
+    """Distance of the adjusted markers ``a`` and ``b`` (rows) and its sigma from their
+    position covariances (their correlation through the shared cameras is left out, which
+    overstates the sigma)."""
+    d = adj.markers[a, 3:] - adj.markers[b, 3:]
+    L = float(np.linalg.norm(d))
+    u = d / L
+    var = float(u @ (adj.cov_pos[a] + adj.cov_pos[b]) @ u)
+    return L, math.sqrt(max(var, 0.0))
+
+
+def _check_known(
+    known: tuple[int, int, float], known_sigma: float, n_nodes: int
+) -> tuple[int, int, float]:
+    """The ``scale_distance`` checked before any work (two different nodes, D > 0)."""
+    try:
+        i, j, D = int(known[0]), int(known[1]), float(known[2])
+    except (TypeError, ValueError, IndexError):
+        raise PhotoError(f"--scale-distance: expected (id1, id2, mm), got {known!r}") from None
+    if not D > 0 or not math.isfinite(D):
+        raise PhotoError(f"--scale-distance: the distance must be > 0 mm, got {D:g}")
+    if not known_sigma >= 0:
+        raise PhotoError(f"--scale-distance: the sigma must be >= 0 mm, got {known_sigma:g}")
+    if i == j:
+        raise PhotoError(f"--scale-distance: two different markers are needed, got {i} twice")
+    for v in (i, j):
+        if not 0 <= v < n_nodes:
+            raise PhotoError(
+                f"--scale-distance: marker {v} is not a node of the design (0..{n_nodes - 1})"
+            )
+    return i, j, D
+
+
+def _known_distance(
+    cam: Camera,
+    obs: Observations,
+    adj: Adjustment,
+    nodes: IntArray,
+    size: float,
+    known: tuple[int, int, float],
+    known_sigma: float,
+    n_nodes: int,
+) -> tuple[Adjustment, Observations, dict[str, Any]]:
+    """The scale from a known distance between two markers instead of the board's size.
+
+    The board's corners are rescaled by the factor that makes the adjusted distance of the
+    two markers ``D`` (the board's true size), and the adjustment is rerun from the rescaled
+    solution (the markers keep their printed size); any factor left then is applied too.
+    Returns the new adjustment and observations and the report's ``scale`` section.
+    """
+    i, j, D = _check_known(known, known_sigma, n_nodes)
+    rows = {int(v): k for k, v in enumerate(nodes.tolist())}
+    for v in (i, j):
+        if v not in rows:
+            raise PhotoError(
+                f"--scale-distance: marker {v} was not measured (seen in fewer than 2 photos)"
+            )
+    a, b = rows[i], rows[j]
+    d_board, _ = _pair_distance(adj, a, b)
+    s = D / d_board
+    obs2 = Observations(
+        obs.b_view, obs.b_xyz * s, obs.b_px, obs.m_view, obs.m_marker, obs.m_corner, obs.m_px
+    )
+    cams = adj.cams.copy()
+    cams[:, 3:] *= s
+    mk = adj.markers.copy()
+    mk[:, 3:] *= s
+    adj2 = adjust(cam, obs2, cams, mk, size)
+    d2, sd = _pair_distance(adj2, a, b)
+    s2 = D / d2
+    if abs(s2 - 1) > 1e-12:  # what the markers' own size pulled back: take it out as well
+        obs2 = Observations(
+            obs2.b_view,
+            obs2.b_xyz * s2,
+            obs2.b_px,
+            obs2.m_view,
+            obs2.m_marker,
+            obs2.m_corner,
+            obs2.m_px,
+        )
+        mk2 = adj2.markers.copy()
+        mk2[:, 3:] *= s2
+        cams2 = adj2.cams.copy()
+        cams2[:, 3:] *= s2
+        adj2 = Adjustment(
+            cams2,
+            mk2,
+            adj2.b_res,
+            adj2.m_res,
+            adj2.sigma,
+            adj2.cov_pos * s2**2,
+            adj2.cov_rot,
+            adj2.nfev,
+            adj2.cost,
+            adj2.status,
+        )
+        sd *= s2
+    sigma_rel = math.hypot(sd / D, known_sigma / D)
+    factor = s * s2
+    log.info("scale from markers %d-%d = %g mm: board x %.6f (+- %.2e)", i, j, D, factor, sigma_rel)
+    return (
+        adj2,
+        obs2,
+        {
+            "source": "distance",
+            "markers": [i, j],
+            "distance": D,
+            "distance_sigma": known_sigma,
+            "distance_by_board": d_board,
+            "factor": factor,
+            "sigma_rel": sigma_rel,
+            "doc": "the scale comes from the known distance of two marker centres: the board's "
+            "lengths times factor; sigma_rel combines the photos' uncertainty of that distance "
+            "and distance_sigma, and is in the node sigmas (about the model's centroid) and in "
+            "mean_edge_sigma",
+        },
     )
 
 
@@ -482,6 +617,7 @@ def _finish(
     mdict: str,
     size: float,
     design_arg: Any,
+    scale: dict[str, Any] | None = None,
 ) -> NodesResult:
     from .nodes_report import build_result
 
@@ -523,4 +659,5 @@ def _finish(
         images=labels,
         sig_max=sig_max,
         min_views=min_views,
+        scale=scale,
     )

@@ -62,6 +62,8 @@ class NodesResult:
 
     ``positions``/``axes``/``cov`` are in the design frame (mm), rows of
     missing nodes are NaN. ``world_positions`` are in the board frame.
+    ``fit_weights`` are the weights of the rigid fit that defines the design
+    frame (1 / sigma² of the adjustment, 0 for missing nodes).
     """
 
     report: dict[str, Any]
@@ -76,9 +78,34 @@ class NodesResult:
     node_table: list[dict[str, Any]] = field(default_factory=list)
     edge_table: list[dict[str, Any]] = field(default_factory=list)
     sphericity_rel: FloatArray = field(default_factory=lambda: np.zeros(0))
+    fit_weights: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def to_dict(self) -> dict[str, Any]:
         return self.report
+
+    def to_design_frame(self, world: FloatArray) -> FloatArray:
+        """Other positions of the same markers (``world`` (n, 3), board frame, mm; e.g. the
+        synthetic truth) carried into the design frame by the report's own rule.
+
+        The report's frame is the rigid best fit of the found marker centres onto the
+        design's top nodes ``v + δ n(v)`` with weights 1 / sigma² (:func:`build_result`,
+        as ``scan analyze`` fits its recovered nodes onto the design). The same fit of
+        ``world`` (found nodes, same weights) gives where those positions lie in that
+        frame, so ``positions - to_design_frame(truth)`` is the error of the reported
+        positions whatever the board frame's own error (a rigid motion of the whole
+        model against the board, which the fit removes from both). Rows of missing
+        nodes are NaN.
+        """
+        from .design import design_geometry
+
+        P = np.asarray(world, dtype=np.float64)
+        if P.shape != (self.design.n_vertices, 3):
+            raise PhotoError(f"`world` must be ({self.design.n_vertices}, 3), got {P.shape}")
+        N, _, _ = design_geometry(self.design)
+        top = self.design.vertices + float(self.report["markers"]["offset"]) * N
+        f = self.found
+        T = procrustes(P[f], top[f], self.fit_weights[f])
+        return np.where(f[:, None], P @ T[:3, :3].T + T[:3, 3], np.nan)
 
     def to_html(self, path: str | os.PathLike[str]) -> Path:
         from solver.io import atomic_write
@@ -163,6 +190,11 @@ def metric_uncertainty(
     }
 
 
+def _sigma2(cov: FloatArray) -> FloatArray:
+    """Per node the mean variance over the three axes, tr(cov) / 3 (floored at 1e-12 mm²)."""
+    return np.maximum(np.trace(np.nan_to_num(cov), axis1=1, axis2=2) / 3, 1e-12)
+
+
 def build_result(
     *,
     mesh: CMesh,
@@ -186,18 +218,29 @@ def build_result(
     images: list[str],
     sig_max: float,
     min_views: int,
+    scale: dict[str, Any] | None = None,
 ) -> NodesResult:
-    """Align, measure and report (see the module docstring)."""
+    """Align, measure and report (see the module docstring).
+
+    ``scale`` is the ``scale`` section of a known-distance scale (``measure_nodes``'s
+    ``scale_distance``), None when the board's size sets the scale.
+    """
     n = mesh.n_vertices
     if found.sum() < 3:
         raise PhotoError(f"only {int(found.sum())} of {n} nodes could be measured from the photos")
     design_top = mesh.vertices + delta * N
-    sig = np.sqrt(np.maximum(np.trace(np.nan_to_num(cov_w), axis1=1, axis2=2) / 3, 1e-12))
-    T = procrustes(pos_w[found], design_top[found], 1.0 / sig[found] ** 2)
+    sig = np.sqrt(_sigma2(cov_w))
+    T = procrustes(pos_w[found], design_top[found], 1.0 / _sigma2(cov_w[found]))
     R = T[:3, :3]
     pos = np.where(found[:, None], pos_w @ R.T + T[:3, 3], np.nan)
     axes = np.where(found[:, None], ax_w @ R.T, np.nan)
     cov = np.where(found[:, None, None], R @ np.nan_to_num(cov_w) @ R.T, np.nan)
+    cov_adj = cov
+    if scale is not None:  # a common scale error s moves every node by s (p - centroid)
+        w = 1.0 / _sigma2(cov_w[found])
+        r = np.nan_to_num(pos) - (w @ pos[found]) / w.sum()
+        cov = cov + float(scale["sigma_rel"]) ** 2 * np.einsum("ni,nj->nij", r, r)
+        sig = np.where(found, np.sqrt(_sigma2(cov)), sig)
     as_built = found_submesh(
         mesh.with_vertices(design_top).with_normals(N),
         np.nan_to_num(pos),
@@ -214,7 +257,8 @@ def build_result(
     _, sph_rel, sph = star_sphericity(mesh, pos, axes, found, metrics.edge_length.mean)
     design_ref = mesh.with_vertices(design_top).with_normals(N)
     dm = solver.check(design_ref)
-    unc = metric_uncertainty(mesh, pos, axes, cov, found, np.random.default_rng(0))
+    # the relative numbers (std/l) do not depend on the scale: its common error stays out
+    unc = metric_uncertainty(mesh, pos, axes, cov_adj, found, np.random.default_rng(0))
     report, node_table, edge_table = _report(
         mesh=mesh,
         N=N,
@@ -244,10 +288,37 @@ def build_result(
         sig_max=sig_max,
         min_views=min_views,
         kappa=kappa,
+        scale=scale,
     )
     return NodesResult(
-        report, mesh, as_built, found, pos, axes, cov, views, pos_w, node_table, edge_table, sph_rel
+        report,
+        mesh,
+        as_built,
+        found,
+        pos,
+        axes,
+        cov,
+        views,
+        pos_w,
+        node_table,
+        edge_table,
+        sph_rel,
+        np.where(found, 1.0 / _sigma2(cov_w), 0.0),
     )
+
+
+def _scale_section(scale: dict[str, Any] | None, spec: BoardSpec, mean: float) -> dict[str, Any]:
+    """``scale``: where the lengths' scale comes from, and what its uncertainty does to the
+    mean edge length (``mean_edge_sigma``, mm; the std/l numbers do not depend on it)."""
+    if scale is None:
+        return {
+            "source": "board",
+            "factor": 1.0,
+            "board": spec.describe(),
+            "doc": "the board's printed size sets the scale (print at 100 % and check its 100 "
+            "mm bar); its error is not in the node sigmas",
+        }
+    return {**scale, "mean_edge_sigma": mean * float(scale["sigma_rel"])}
 
 
 def _confidence(sig: FloatArray, lbar: float) -> FloatArray:
@@ -399,6 +470,7 @@ def _report(**k: Any) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[s
             key: s["edge_length"][key]
             for key in ("mean", "std", "std_rel", "max_dev_rel", "min", "max")
         },
+        "scale": _scale_section(k["scale"], k["spec"], float(s["edge_length"]["mean"])),
         "sphericity": dict(k["sph"]),
         "angle": {
             key: s["angle"][key] for key in ("mean_deg", "std_deg", "max_dev_deg", "cos_max_dev")

@@ -14,6 +14,7 @@ import html
 import io
 import json
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -70,6 +71,43 @@ def csv_text(rows: Sequence[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def relative_path(name: str, base: str | os.PathLike[str]) -> str:
+    """``name`` (a path as given) relative to the folder ``base``, with ``/`` separators.
+
+    Names that are not paths (``<image 3>``, ``<CMesh>``, ``camera``) stay as they are, and so
+    does a path on another drive (Windows), where no relative path exists.
+    """
+    if not name or name.startswith("<") or name == "camera":
+        return name
+    try:
+        rel = os.path.relpath(os.path.abspath(name), os.path.abspath(base))
+    except ValueError:
+        return name
+    return Path(rel).as_posix()
+
+
+def nodes_report_paths(report: dict[str, Any], base: str | os.PathLike[str]) -> dict[str, Any]:
+    """A copy of the ``photo nodes`` report whose input paths are relative to ``base`` (the
+    report's folder): ``scan.path``, ``design.path``, ``photos[].image``, ``scale.camera``."""
+    r = dict(report)
+    r["scan"] = {**r["scan"], "path": [relative_path(p, base) for p in r["scan"]["path"]]}
+    r["design"] = {**r["design"], "path": relative_path(r["design"]["path"], base)}
+    r["photos"] = [{**v, "image": relative_path(v["image"], base)} for v in r["photos"]]
+    r["paths"] = "relative to this report's folder"
+    return r
+
+
+def strips_report_paths(report: dict[str, Any], base: str | os.PathLike[str]) -> dict[str, Any]:
+    """A copy of ``strips_report.json`` whose ``image``, ``strips_dir`` and ``camera`` paths
+    are relative to ``base`` (the report's folder)."""
+    r = dict(report)
+    for key in ("image", "strips_dir", "camera"):
+        if isinstance(r.get(key), str):
+            r[key] = relative_path(r[key], base)
+    r["paths"] = "relative to this report's folder"
+    return r
+
+
 def put(stage: OutputFolder, name: str, data: str | bytes) -> None:
     """Write one output into the staging folder (the folder is committed as a whole)."""
     target = stage.path(name)
@@ -106,11 +144,47 @@ def _page(title: str, body: list[str]) -> str:
     )
 
 
-def _html_table(rows: Sequence[dict[str, Any]], cols: Sequence[str], limit: int = 400) -> str:
-    out = ["<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cols) + "</tr>"]
+#: Columns of the HTML tables: (key, header with its unit).
+PHOTO_COLUMNS = [
+    ("image", "image"),
+    ("board_corners", "board corners"),
+    ("markers", "markers"),
+    ("used", "used"),
+    ("rms_px", "rms (px)"),
+    ("reason", "reason"),
+]
+NODE_COLUMNS = [
+    ("node", "node"),
+    ("found", "found"),
+    ("views", "views"),
+    ("x", "x (mm)"),
+    ("y", "y (mm)"),
+    ("z", "z (mm)"),
+    ("displacement", "displacement (mm)"),
+    ("displacement_normal", "along n (mm)"),
+    ("sigma", "sigma (mm)"),
+    ("reason", "reason"),
+]
+HINGE_COLUMNS = [
+    ("node", "node"),
+    ("design", "design (mm)"),
+    ("measured", "measured (mm)"),
+    ("deviation", "deviation (mm)"),
+    ("pass", "pass"),
+    ("feature", "feature"),
+]
+
+
+def _html_table(
+    rows: Sequence[dict[str, Any]], cols: Sequence[str | tuple[str, str]], limit: int = 400
+) -> str:
+    """An HTML table of ``rows``; a column is a key, or (key, header) to name its unit."""
+    keys = [c if isinstance(c, str) else c[0] for c in cols]
+    heads = [c if isinstance(c, str) else c[1] for c in cols]
+    out = ["<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in heads) + "</tr>"]
     for r in rows[:limit]:
         cells = []
-        for c in cols:
+        for c in keys:
             v = r.get(c)
             if isinstance(v, float):
                 v = "" if not math.isfinite(v) else f"{v:.4g}"
@@ -123,9 +197,10 @@ def _html_table(rows: Sequence[dict[str, Any]], cols: Sequence[str], limit: int 
 
 
 # ------------------------------------------------------------------ nodes
-def nodes_html(res: NodesResult) -> str:
-    """The self-contained report page of ``photo nodes``."""
-    r = res.report
+def nodes_html(res: NodesResult, report: dict[str, Any] | None = None) -> str:
+    """The self-contained report page of ``photo nodes`` (``report``: the report to show, by
+    default ``res.report``; :func:`write_nodes` passes the one with relative paths)."""
+    r = report if report is not None else res.report
     V = res.design.vertices
     f = res.found
     # a picture plane: the design's two main directions
@@ -181,31 +256,18 @@ def nodes_html(res: NodesResult) -> str:
         f"<img src='data:image/png;base64,{maps}'>",
         f"<img src='data:image/png;base64,{hists}'>",
         "<h2>Photos</h2>",
-        _html_table(r["photos"], ["image", "board_corners", "markers", "used", "rms_px", "reason"]),
-        "<h2>Nodes</h2>",
-        _html_table(
-            res.node_table,
-            [
-                "node",
-                "found",
-                "views",
-                "x",
-                "y",
-                "z",
-                "displacement",
-                "displacement_normal",
-                "sigma",
-                "reason",
-            ],
-        ),
+        _html_table(r["photos"], PHOTO_COLUMNS),
+        "<h2>Nodes (design frame)</h2>",
+        _html_table(res.node_table, NODE_COLUMNS),
     ]
     return _page("fabkit photo nodes", body)
 
 
 def write_nodes(res: NodesResult, out: Path, inputs: Sequence[Any] = ()) -> list[Path]:
     """report.json, report.html, nodes.csv, edges.csv and as_built.cmesh.json into ``out``."""
-    page = nodes_html(res)
-    text = dumps(res.report)
+    report = nodes_report_paths(res.report, out)
+    page = nodes_html(res, report)
+    text = dumps(report)
     with OutputFolder(out, inputs=inputs, owned=NODES_FILES, error=PhotoError) as stage:
         put(stage, "report.json", text)
         put(stage, "report.html", page)
@@ -245,8 +307,10 @@ def strips_figure(res: StripsResult) -> str:
     return _png(fig)
 
 
-def strips_html(res: StripsResult) -> str:
-    r = res.report
+def strips_html(res: StripsResult, report: dict[str, Any] | None = None) -> str:
+    """The self-contained report page of ``photo strips`` (``report``: the report to show, by
+    default ``res.report``; :func:`write_strips` passes the one with relative paths)."""
+    r = report if report is not None else res.report
     rows = []
     for p in r["parts"]:
         rows.append(
@@ -254,14 +318,14 @@ def strips_html(res: StripsResult) -> str:
                 "part": p["part"] or "-",
                 "blob": p["blob"],
                 "match": (p["match"] or {}).get("by", ""),
-                "length": p["length"].get("measured"),
-                "dL": p["length"].get("deviation"),
-                "width": p["width"].get("measured"),
-                "dW": p["width"].get("deviation"),
-                "radius": p["radius"].get("measured"),
-                "dR": p["radius"].get("deviation"),
-                "kerf (width)": (p.get("kerf") or {}).get("from_width"),
-                "worst hinge": max(
+                "length (mm)": p["length"].get("measured"),
+                "dL (mm)": p["length"].get("deviation"),
+                "width (mm)": p["width"].get("measured"),
+                "dW (mm)": p["width"].get("deviation"),
+                "radius (mm)": p["radius"].get("measured"),
+                "dR (mm)": p["radius"].get("deviation"),
+                "kerf from width (mm)": (p.get("kerf") or {}).get("from_width"),
+                "worst hinge (mm)": max(
                     (
                         abs(h["deviation"])
                         for h in p.get("hinges", [])
@@ -285,7 +349,7 @@ def strips_html(res: StripsResult) -> str:
         "</p>",
         f"<p class='{'ok' if r['status'] == 'pass' else 'fail'}'>status: {r['status']}</p>",
         f"<img src='data:image/png;base64,{strips_figure(res)}'>",
-        "<h2>Pieces (mm)</h2>",
+        "<h2>Pieces</h2>",
         _html_table(rows, cols),
     ]
     for p in r["parts"]:
@@ -294,11 +358,7 @@ def strips_html(res: StripsResult) -> str:
                 f"<h3>piece {html.escape(str(p['part']))}: hinge stations (from the "
                 f"middle of the piece; pattern offset {p['stations_offset']:+.3f} mm)</h3>"
             )
-            body.append(
-                _html_table(
-                    p["hinges"], ["node", "design", "measured", "deviation", "pass", "feature"]
-                )
-            )
+            body.append(_html_table(p["hinges"], HINGE_COLUMNS))
     return _page("fabkit photo strips", body)
 
 
@@ -312,9 +372,10 @@ def hinge_rows(r: dict[str, Any]) -> list[dict[str, Any]]:
 
 def write_strips(res: StripsResult, out: Path, inputs: Sequence[Any] = ()) -> list[Path]:
     """strips_report.json, strips_report.html and hinges.csv into ``out``."""
-    page = strips_html(res)
-    text = dumps(res.report)
-    rows = hinge_rows(res.report)
+    report = strips_report_paths(res.report, out)
+    page = strips_html(res, report)
+    text = dumps(report)
+    rows = hinge_rows(report)
     names = ["strips_report.json", "strips_report.html", "hinges.csv"]
     with OutputFolder(out, inputs=inputs, owned=STRIPS_FILES, error=PhotoError) as stage:
         put(stage, names[0], text)

@@ -13,13 +13,17 @@ import pytest
 import scans
 import solver
 from scans.asbuilt import found_submesh
-from scans.photo import Camera, SynthCamera, measure_nodes
+from scans.photo import BoardSpec, Camera, PhotoError, SynthCamera, measure_nodes
 from scans.photo.design import design_geometry
 from scans.photo.scenes import synthesize_nodes
 
 from .conftest import SMALL_BOARD, camera_file
 
 fabkit_cli = pytest.importorskip("fabkit.cli")
+
+
+def cam_of(cam: SynthCamera) -> Camera:
+    return Camera(cam.size, cam.matrix, cam.dist)
 
 
 def _truth_on(result: Any, truth: dict) -> tuple[float, float]:
@@ -52,14 +56,23 @@ def test_nodes_against_the_truth(measured: Any) -> None:
     r = res.to_dict()
     assert r["nodes"]["found"] >= 0.9 * r["nodes"]["total"]
     T = np.array(r["registration"]["transform"])
-    truth = np.array(syn.truth["marker_centres"]) @ T[:3, :3].T + T[:3, 3]
+    # the truth carried into the report's design frame by the report's own rule (the rigid
+    # fit onto the design), as the reported positions are
+    tw_all = np.array(syn.truth["marker_centres"])
+    truth = res.to_design_frame(tw_all)
     err = np.linalg.norm(res.positions[res.found] - truth[res.found], axis=1)
     rms = math.sqrt(float(np.mean(err**2)))
-    assert rms < 0.1  # mm, 1200 x 800 photos of 8 mm markers at l = 20 mm, the report's frame
-    # the measurement error proper (after the best rigid fit onto the truth: the report's frame
-    # comes from a fit onto the design, off by the as-built deviations over 30 nodes) is what
-    # the stated per-axis sigmas describe (sqrt(3) sigma in 3-D)
+    assert rms < 0.06  # mm, 1200 x 800 photos of 8 mm markers at l = 20 mm, the report's frame
+    # the same rule, written out: the weighted rigid fit of the true centres onto v + delta n
     from scans.photo.nodes_report import procrustes
+
+    top = res.design.vertices + r["markers"]["offset"] * design_geometry(res.design)[0]
+    f = res.found
+    w = 1.0 / (np.trace(res.cov[f], axis1=1, axis2=2) / 3)
+    Tt = procrustes(tw_all[f], top[f], w)
+    assert np.allclose(truth[f], tw_all[f] @ Tt[:3, :3].T + Tt[:3, 3], atol=1e-9)
+    # the measurement error proper (after the best rigid fit onto the truth) is what the
+    # stated per-axis sigmas describe (sqrt(3) sigma in 3-D)
 
     tw = np.array(syn.truth["marker_centres"])[res.found]
     Tf = procrustes(tw, res.positions[res.found], np.ones(len(tw)))
@@ -119,7 +132,17 @@ def test_report_has_the_scan_report_keys(measured: Any, tmp_path: Any) -> None:
         "edges.csv",
         "as_built.cmesh.json",
     ]
-    assert json.loads(files[0].read_text()) == json.loads(json.dumps(r, default=float))
+    from scans.photo.report import nodes_report_paths
+
+    written = json.loads(files[0].read_text())
+    assert written == json.loads(json.dumps(nodes_report_paths(r, tmp_path / "out"), default=float))
+    # paths relative to the report's folder: no absolute path of the photos or the design
+    root = str(tmp_path.parent.parent)
+    assert written["paths"] == "relative to this report's folder"
+    for p in [*written["scan"]["path"], written["design"]["path"]]:
+        assert not p.startswith("/") and (tmp_path / "out" / p).resolve().exists(), p
+    assert root not in files[0].read_text() and root not in files[1].read_text()
+    assert "x (mm)" in files[1].read_text() and "rms (px)" in files[1].read_text()
     assert solver.read(files[4]).n_vertices == res.as_built.n_vertices
     assert "<img src='data:image/png;base64," in files[1].read_text()
 
@@ -182,7 +205,61 @@ def test_cli_nodes_and_bad_inputs(
     )
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "nodes 0..15 only" in err and len(err.splitlines()) == 1
-    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
+    # a known distance to a marker that is not a node: refused before any work
+    rc = fabkit_cli.main(
+        [
+            "-q",
+            "photo",
+            "nodes",
+            *imgs,
+            str(small_design[0]),
+            "--camera",
+            str(cj),
+            "--out",
+            str(tmp_path / "o3"),
+            "--scale-distance",
+            "0,99,150",
+        ]
+    )
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "marker 99 is not a node" in err and len(err.splitlines()) == 1
+    for o in ("o1", "o2", "o3"):
+        assert not (tmp_path / o).exists()
+
+
+def test_scale_from_a_known_distance(nodes_set: Any, small_design: Any) -> None:
+    """A board believed 1 % smaller than it is (printed at the wrong scale) with the scale from
+    the known distance of two markers: lengths right within the stated scale uncertainty."""
+    d, syn, cam = nodes_set
+    b = SMALL_BOARD
+    wrong = BoardSpec(b.squares, 0.99 * b.square, 0.99 * b.marker, b.dict)
+    C = np.array(syn.truth["marker_centres"])
+    dist = np.linalg.norm(C[:, None] - C[None], axis=2)
+    i, j = (int(k) for k in np.unravel_index(np.argmax(dist), dist.shape))
+    res = measure_nodes(
+        [d / n for n in syn.names],
+        small_design[0],
+        Camera(cam.size, cam.matrix, cam.dist),
+        board=wrong,
+        scale_distance=(i, j, float(dist[i, j])),
+        scale_sigma=0.01,
+    )
+    sc = res.to_dict()["scale"]
+    assert sc["source"] == "distance" and sc["markers"] == [i, j]
+    assert 1.004 < sc["factor"] < 1.0102  # the board's lengths were 1/0.99 too short
+    assert 0.01 / dist[i, j] < sc["sigma_rel"] < 1e-3  # the calliper's share and the photos'
+    # every edge of the found nodes against the truth (board frame): the common scale is right
+    f = res.found
+    E = small_design[1].edges
+    E = E[f[E].all(axis=1)]
+    L = np.linalg.norm(res.world_positions[E[:, 0]] - res.world_positions[E[:, 1]], axis=1)
+    Lt = np.linalg.norm(C[E[:, 0]] - C[E[:, 1]], axis=1)
+    assert abs(L.mean() / Lt.mean() - 1) < 3 * sc["sigma_rel"] + 2e-4
+    # the scale's share is in the node sigmas (largest far from the centroid)
+    sig = np.array([row["sigma"] for row in res.node_table])[f]
+    assert np.all(np.isfinite(sig)) and sc["mean_edge_sigma"] > 0
+    with pytest.raises(PhotoError, match="two different markers"):
+        measure_nodes([d / syn.names[0]], small_design[0], cam_of(cam), scale_distance=(3, 3, 9))
 
 
 def test_photo_and_scan_agree_on_one_as_built_model() -> None:
