@@ -52,6 +52,7 @@ nav:
       - Scan to report: notebooks/03_scan_to_report.py
       - Deployment: notebooks/04_deploy.py
       - Inverse design: notebooks/05_inverse_design.py
+      - Photo measurement: notebooks/06_photo_measurement.py
       - Batch runs: notebooks/07_batch.py
   - API reference:
       - solver: api/solver.md

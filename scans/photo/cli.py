@@ -375,7 +375,7 @@ def _camera_board(path: str | None) -> Any:
 
 
 def run_strips(args: argparse.Namespace) -> int:
-    from .report import dumps
+    from .report import dumps, strips_report_paths
     from .strips import inspect_strips
 
     spec = _board(args, _camera_board(args.camera))
@@ -386,8 +386,8 @@ def run_strips(args: argparse.Namespace) -> int:
     inputs += [str(p) for p in Path(args.strips_dir).glob("*") if p.is_file()]
     files = res.write(args.out, inputs=tuple(inputs))
     r = res.to_dict()
-    if args.json:
-        sys.stdout.write(dumps(r))
+    if args.json:  # what strips_report.json holds (paths relative to its folder)
+        sys.stdout.write(dumps(strips_report_paths(r, args.out)))
     else:
         s = r["summary"]
         print(
@@ -409,7 +409,7 @@ def run_nodes(args: argparse.Namespace) -> int:
     import json
 
     from .nodes import measure_nodes
-    from .report import dumps
+    from .report import dumps, nodes_report_paths
 
     mdict, msize = args.marker_dict, args.marker_size
     if args.markers:
@@ -436,8 +436,8 @@ def run_nodes(args: argparse.Namespace) -> int:
     )
     files = res.write(args.out, inputs=[*args.images, args.design, args.camera])
     r = res.to_dict()
-    if args.json:
-        sys.stdout.write(dumps(r))
+    if args.json:  # what report.json holds (paths relative to its folder)
+        sys.stdout.write(dumps(nodes_report_paths(r, args.out)))
     else:
         print(
             f"nodes {r['nodes']['found']}/{r['nodes']['total']}; edge std/l "

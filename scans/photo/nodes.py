@@ -553,11 +553,15 @@ def _found(
     found = np.zeros(n, dtype=bool)
     for v in range(n):
         if views[v] < min_views:
-            k = max(int(views[v]), int(seen_count[v]))
+            k, u = int(seen_count[v]), int(views[v])
             reason[v] = (
-                f"seen in {k} photo{'s' if k != 1 else ''} (need {min_views})"
-                if k
-                else "marker not seen in any photo"
+                "marker not seen in any photo"
+                if k == 0
+                else f"seen in {k} photo{'s' if k != 1 else ''} (need {min_views})"
+                if k < min_views
+                else f"seen in {k} photos, {u} kept by the adjustment (need {min_views}; the "
+                "others were off by more than 4 sigma, a marker hidden in part or misread, or "
+                "had no pose)"
             )
         elif not sig[v] <= sig_max:
             reason[v] = f"position sigma {sig[v]:.3f} mm over {sig_max:.3f} mm"

@@ -52,6 +52,7 @@ from .synth import (
     occlude,
     render_plane,
     render_squares,
+    render_walls,
 )
 
 log = logging.getLogger(__name__)
@@ -291,10 +292,14 @@ def _place(
 
 
 def node_poses(
-    cam: SynthCamera, points: FloatArray, n: int, rng: np.random.Generator
+    cam: SynthCamera,
+    points: FloatArray,
+    n: int,
+    rng: np.random.Generator,
+    elevation: tuple[float, float] = (35.0, 70.0),
 ) -> list[FloatArray]:
-    """``n`` views around ``points`` (the scene) at elevations 35–70°, each from the distance
-    at which the scene fills about 90 % of the frame."""
+    """``n`` views around ``points`` (the scene) at ``elevation`` (degrees, default 35–70°),
+    each from the distance at which the scene fills about 90 % of the frame."""
     centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
     radius = float(np.max(np.linalg.norm(points - centre, axis=1)))
     w, h = cam.size
@@ -302,7 +307,7 @@ def node_poses(
     az0 = rng.uniform(0, 2 * math.pi)
     for k in range(n):
         az = az0 + 2 * math.pi * (k + rng.uniform(-0.3, 0.3)) / n
-        el = math.radians(rng.uniform(35.0, 70.0))
+        el = math.radians(rng.uniform(*elevation))
         direction = np.array(
             [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)]
         )
@@ -349,11 +354,21 @@ def _node_view(
     occlusion: float,
     rng: np.random.Generator,
     ss: int,
-) -> tuple[FloatArray, NDArray[np.int64]]:
-    """One photo of the scene (radiance) and the markers a blob was drawn over."""
+    walls: tuple[FloatArray, NDArray[np.int64]] | None = None,
+) -> tuple[FloatArray, NDArray[np.int64], dict[int, float]]:
+    """One photo of the scene (radiance), the markers a blob was drawn over and, per marker
+    partly behind a strip wall, the fraction of it hidden (``walls``: the wall quads and
+    the two nodes of each)."""
     centres, right, up, half, textures = squares
     img = render_plane(cam, pose, layers, ss=ss)
-    img = render_squares(cam, pose, img, centres, right, up, half, textures, ss=ss)
+    hidden: dict[int, float] = {}
+    zbuf = None
+    if walls is not None:
+        img, depth, owner = render_walls(cam, pose, img, walls[0], ss=ss)
+        zbuf = (depth, owner, walls[1])
+    img = render_squares(
+        cam, pose, img, centres, right, up, half, textures, ss=ss, walls=zbuf, hidden=hidden
+    )
     px, z = _project(cam, pose, centres)
     vis = np.flatnonzero(_inside(cam, px, z))
     n_occ = int(round(occlusion * len(vis)))
@@ -362,7 +377,7 @@ def _node_view(
         side_px = cam.fx * size / np.maximum(z[occ], 1e-6)
         jitter = rng.normal(0, 0.25, (len(occ), 2)) * side_px[:, None]
         img = occlude(img, rng, px[occ] + jitter, 0.45 * float(np.median(side_px)))
-    return img, np.asarray(occ, dtype=np.int64)
+    return img, np.asarray(occ, dtype=np.int64), hidden
 
 
 def synthesize_nodes(
@@ -382,6 +397,8 @@ def synthesize_nodes(
     light: float = 0.25,
     occlusion: float = 0.04,
     ss: int = 2,
+    walls: bool = True,
+    elevation: tuple[float, float] = (35.0, 70.0),
 ) -> Synthesized:
     """Photos of marker-tagged nodes of an as-built model of ``design``, beside the board.
 
@@ -389,6 +406,11 @@ def synthesize_nodes(
     ``v + δ n(v)`` of the as-built model, plane orthogonal to its hinge
     direction n(v), side ``marker_size`` (default 0.4 l rounded to 0.5 mm).
     ``occlusion`` is the fraction of the markers in each view covered by a blob.
+    With ``walls`` the strip walls are drawn too (one opaque quad per edge,
+    ``v ± δ n(v)`` at both ends, Def. 2.1) and hide what lies behind them, markers
+    included (``views[].hidden_by_walls`` in the truth: marker id -> hidden fraction).
+    ``elevation`` is the range of the views' elevations in degrees (low views see more
+    markers behind walls).
     """
     from .board import dict_size, node_dict
 
@@ -416,19 +438,31 @@ def synthesize_nodes(
     T = _place(top, built.vertices - delta * Nb, Nb, spec, rng)
     centres = top @ T[:3, :3].T + T[:3, 3]
     axes = Nb @ T[:3, :3].T
+    low = (built.vertices - delta * Nb) @ T[:3, :3].T + T[:3, 3]
+    E = design.edges
+    quads = np.stack([low[E[:, 0]], centres[E[:, 0]], centres[E[:, 1]], low[E[:, 1]]], axis=1)
+    wall_set = (quads, np.asarray(E, dtype=np.int64)) if walls else None
     right, up = _marker_frames(design, centres, axes, rng)
     b = marker_bits(marker_dict, 0).shape[0]
     textures = [marker_texture(marker_dict, i, size) for i in range(design.n_vertices)]
     half = size / 2 + 2 * size / b  # the label: a quiet zone of two cells
     W, H = spec.size
     corners = np.array([[0.0, 0.0, 0.0], [W, 0.0, 0.0], [W, H, 0.0], [0.0, H, 0.0]])
-    poses = node_poses(cam, np.vstack([centres, corners]), views, rng)
+    poses = node_poses(cam, np.vstack([centres, corners]), views, rng, elevation)
     layers = [table_texture(rng), board_texture(spec)]
     images: list[U8] = []
     vtruth: list[dict[str, Any]] = []
     for k, pose in enumerate(poses):
-        img, occ = _node_view(
-            cam, pose, layers, (centres, right, up, half, textures), size, occlusion, rng, ss
+        img, occ, hid = _node_view(
+            cam,
+            pose,
+            layers,
+            (centres, right, up, half, textures),
+            size,
+            occlusion,
+            rng,
+            ss,
+            wall_set,
         )
         images.append(degrade(img, rng, blur=blur, noise=noise, light=light))
         vtruth.append(
@@ -436,6 +470,7 @@ def synthesize_nodes(
                 "image": f"view-{k + 1:03d}.png",
                 "pose": pose.tolist(),
                 "occluded": sorted(int(i) for i in occ),
+                "hidden_by_walls": {str(i): round(f, 4) for i, f in sorted(hid.items())},
             }
         )
     top_mesh = _top(built, Nb, delta)
@@ -466,6 +501,7 @@ def synthesize_nodes(
             "noise_grey": noise,
             "light": light,
             "occlusion": occlusion,
+            "walls": walls,
             "supersampling": ss,
         },
         "views": vtruth,

@@ -247,6 +247,32 @@ def _remap(img: NDArray[np.float32], maps: NDArray[Any]) -> NDArray[np.float32]:
     return out
 
 
+def _plane_rows(w: int, ss: int) -> int:
+    """Image rows per chunk of :func:`render_plane` (about 1.5 million samples)."""
+    return max(1, 1_500_000 // (w * ss * ss))
+
+
+@functools.lru_cache(maxsize=1)
+def _ray_grid(cam: SynthCamera, ss: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """The undistorted rays (x_u, y_u), float32, of the ss x ss samples of every pixel,
+    shape (h ss, w ss): they depend on the lens only, so the views of one camera share them
+    (the last camera's are kept)."""
+    w, h = cam.size
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    u = (np.arange(w)[:, None] + off[None, :]).reshape(-1).astype(np.float32)
+    XU = np.empty((h * ss, w * ss), dtype=np.float32)
+    YU = np.empty((h * ss, w * ss), dtype=np.float32)
+    rows = _plane_rows(w, ss)
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        v = (np.arange(r0, r1)[:, None] + off[None, :]).reshape(-1).astype(np.float32)
+        U, V = np.meshgrid(u, v)
+        XU[r0 * ss : r1 * ss], YU[r0 * ss : r1 * ss] = cam.rays(U, V)
+    XU.flags.writeable = False
+    YU.flags.writeable = False
+    return XU, YU
+
+
 def render_plane(
     cam: SynthCamera,
     pose: FloatArray,
@@ -268,16 +294,13 @@ def render_plane(
     R, t = pose[:3, :3], pose[:3, 3]
     plane_from_ray = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t]))
     Hs = [_texel_homography(tex, plane_from_ray) for tex in layers]
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    u = (np.arange(w)[:, None] + off[None, :]).reshape(-1).astype(np.float32)
     out = np.empty((h, w))
-    rows = max(1, 1_500_000 // (w * ss * ss))
+    rows = _plane_rows(w, ss)
     zr = plane_from_ray[2].astype(np.float32)
+    XU, YU = _ray_grid(cam, ss)
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
-        v = (np.arange(r0, r1)[:, None] + off[None, :]).reshape(-1).astype(np.float32)
-        U, V = np.meshgrid(u, v)
-        xu, yu = cam.rays(U, V)
+        xu, yu = XU[r0 * ss : r1 * ss], YU[r0 * ss : r1 * ss]
         P = np.empty((*xu.shape, 2), dtype=np.float32)
         P[..., 0] = xu
         P[..., 1] = yu
@@ -292,6 +315,106 @@ def render_plane(
     return out
 
 
+def _bbox(
+    cam: SynthCamera, R: FloatArray, t: FloatArray, X: FloatArray
+) -> tuple[int, int, int, int] | None:
+    """Pixel box (u0, v0, u1, v1) around the projection of the points X (world), or None
+    when a point is behind the camera or the box is off the image."""
+    w, h = cam.size
+    Xc = X @ R.T + t
+    if (Xc[:, 2] <= 1e-6).any():
+        return None
+    px = cam.project(Xc)
+    u0, v0 = np.floor(px.min(axis=0)).astype(int) - 2
+    u1, v1 = np.ceil(px.max(axis=0)).astype(int) + 3
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w), min(v1, h)
+    if u1 <= u0 or v1 <= v0:
+        return None
+    return int(u0), int(v0), int(u1), int(v1)
+
+
+def _box_rays(
+    cam: SynthCamera, R: FloatArray, box: tuple[int, int, int, int], ss: int
+) -> FloatArray:
+    """World ray directions (rows ``R^T (x_u, y_u, 1)``: unit camera depth) of the ss x ss
+    samples of every pixel of ``box``, shape ((v1 - v0) ss, (u1 - u0) ss, 3)."""
+    u0, v0, u1, v1 = box
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    U, V = np.meshgrid(
+        (np.arange(u0, u1)[:, None] + off).reshape(-1),
+        (np.arange(v0, v1)[:, None] + off).reshape(-1),
+    )
+    xu, yu = cam.rays(U, V)
+    return np.asarray(np.stack([xu, yu, np.ones_like(xu)], axis=-1) @ R, dtype=np.float64)
+
+
+def render_walls(
+    cam: SynthCamera,
+    pose: FloatArray,
+    image: FloatArray,
+    quads: FloatArray,
+    *,
+    ss: int = 3,
+    grey: tuple[float, float] = (165.0, 120.0),
+) -> tuple[FloatArray, NDArray[np.float32], NDArray[np.int32]]:
+    """Composite opaque quads (the strip walls of a model) onto ``image``, nearest first.
+
+    ``quads`` (k, 4, 3) world corners in order around each quad; each is drawn as the two
+    triangles (0, 1, 2) and (0, 2, 3), flat grey ``grey[0]`` on the side its corner order
+    turns counter-clockwise to the camera, ``grey[1]`` on the other, dimmed by the
+    obliquity. Returns the image, the depth (camera z, mm; +inf where no wall) of
+    every one of the ss x ss samples of every pixel, shape (h ss, w ss), and which quad
+    each sample shows (-1: none), for :func:`render_squares` to hide what lies behind
+    a wall.
+    """
+    w, h = cam.size
+    R, t = pose[:3, :3], pose[:3, 3]
+    C = -R.T @ t
+    depth = np.full((h * ss, w * ss), np.inf, dtype=np.float32)
+    shade = np.zeros((h * ss, w * ss), dtype=np.float32)
+    owner = np.full((h * ss, w * ss), -1, dtype=np.int32)
+    for iq, q in enumerate(np.asarray(quads, dtype=np.float64)):
+        box = _bbox(cam, R, t, q)
+        if box is None:
+            continue
+        u0, v0, u1, v1 = box
+        d = _box_rays(cam, R, box, ss)
+        zb = depth[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
+        sb = shade[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
+        ob = owner[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
+        for a, b, c in ((q[0], q[1], q[2]), (q[0], q[2], q[3])):
+            e1, e2 = b - a, c - a
+            n = np.cross(e1, e2)
+            nn = float(np.linalg.norm(n))
+            if nn < 1e-12:
+                continue
+            n /= nn
+            denom = d @ n
+            lam = np.divide(
+                (a - C) @ n, denom, out=np.full_like(denom, -1.0), where=np.abs(denom) > 1e-12
+            )
+            P = C + lam[..., None] * d - a
+            # barycentric coordinates in the triangle's plane
+            g11, g12, g22 = e1 @ e1, e1 @ e2, e2 @ e2
+            p1, p2 = P @ e1, P @ e2
+            det = g11 * g22 - g12 * g12
+            s1 = (g22 * p1 - g12 * p2) / det
+            s2 = (g11 * p2 - g12 * p1) / det
+            hit = (lam > 0) & (s1 >= 0) & (s2 >= 0) & (s1 + s2 <= 1) & (lam < zb)
+            if not hit.any():
+                continue
+            view = C - a
+            cosv = abs(float(n @ view)) / float(np.linalg.norm(view))
+            g = grey[0] if float(n @ view) > 0 else grey[1]
+            zb[hit] = lam[hit]
+            ob[hit] = iq
+            sb[hit] = g * (0.55 + 0.45 * cosv)
+    cover = np.isfinite(depth)
+    Al = cover.reshape(h, ss, w, ss).mean(axis=(1, 3), dtype=np.float64)
+    G = np.where(cover, shade, 0.0).reshape(h, ss, w, ss).mean(axis=(1, 3), dtype=np.float64)
+    return image * (1.0 - Al) + G, depth, owner
+
+
 def render_squares(
     cam: SynthCamera,
     pose: FloatArray,
@@ -304,12 +427,20 @@ def render_squares(
     *,
     ss: int = 3,
     back: float = 200.0,
+    walls: tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.int64]] | None = None,
+    hidden: dict[int, float] | None = None,
 ) -> FloatArray:
     """Composite small textured squares in space onto ``image`` (painter's order, far first).
 
     Square k is ``centres[k] + a right[k] + b up[k]``, |a|, |b| <= ``half``;
     its texture's layer frame is (a, −b) in mm (texture rows run down the
-    printed square). Squares seen from behind show a plain ``back``.
+    printed square). Squares seen from behind show a plain ``back``. With
+    ``walls`` = (depth, owner, wall_nodes): the sample depths and quad indices of
+    :func:`render_walls` (same ``ss``) and the two nodes of every quad, the samples
+    of a square behind a wall are not drawn, except behind the walls of its own node
+    (square k is stuck on top of node k's hinge, so its own walls are under it), and
+    ``hidden`` (if given) receives, per square partly behind a wall, the fraction of its
+    samples hidden.
     """
     w, h = cam.size
     R, t = pose[:3, :3], pose[:3, 3]
@@ -352,6 +483,15 @@ def render_squares(
         inside = (lam > 0) & (np.abs(a) <= half) & (np.abs(b) <= half)
         if not inside.any():
             continue
+        if walls is not None:
+            zw, ow, wn = walls
+            o = ow[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
+            own = (o >= 0) & ((wn[np.maximum(o, 0), 0] == k) | (wn[np.maximum(o, 0), 1] == k))
+            behind = inside & (lam > zw[v0 * ss : v1 * ss, u0 * ss : u1 * ss]) & ~own
+            if behind.any():
+                if hidden is not None:
+                    hidden[int(k)] = float(behind.sum() / inside.sum())
+                inside &= ~behind
         if float(n[k] @ (C - centres[k])) > 0:
             g, al = _sample(textures[k], a, -b)
         else:

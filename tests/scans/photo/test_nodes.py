@@ -227,7 +227,7 @@ def test_cli_nodes_and_bad_inputs(
         assert not (tmp_path / o).exists()
 
 
-def test_scale_from_a_known_distance(nodes_set: Any, small_design: Any) -> None:
+def test_scale_from_a_known_distance(nodes_set: Any, small_design: Any, measured: Any) -> None:
     """A board believed 1 % smaller than it is (printed at the wrong scale) with the scale from
     the known distance of two markers: lengths right within the stated scale uncertainty."""
     d, syn, cam = nodes_set
@@ -235,7 +235,8 @@ def test_scale_from_a_known_distance(nodes_set: Any, small_design: Any) -> None:
     wrong = BoardSpec(b.squares, 0.99 * b.square, 0.99 * b.marker, b.dict)
     C = np.array(syn.truth["marker_centres"])
     dist = np.linalg.norm(C[:, None] - C[None], axis=2)
-    i, j = (int(k) for k in np.unravel_index(np.argmax(dist), dist.shape))
+    seen = measured[0].found  # two markers far apart among those the photos show
+    i, j = (int(k) for k in np.unravel_index(np.argmax(dist * np.outer(seen, seen)), dist.shape))
     res = measure_nodes(
         [d / n for n in syn.names],
         small_design[0],
@@ -295,3 +296,34 @@ def test_photo_and_scan_agree_on_one_as_built_model() -> None:
     rms = math.sqrt(float(np.mean(d**2)))
     sig = photo["nodes"]["sigma"]["rms"]
     assert rms <= 2 * math.sqrt(3 * sig**2 + (0.0021 * lbar) ** 2), (rms, sig)
+
+
+def test_markers_hidden_by_the_strip_walls() -> None:
+    """A curved model (strips of a sphere of radius 147 mm) photographed from low views: its
+    strip walls hide markers wholly or in part. The hidden ones are missing with a reason or
+    measured as well as the others (a partly hidden marker's views are dropped, not believed)."""
+    knet = solver.knet(7, 5, length=20.0, step=0.4, angle=80.0, turning_u=3.0, turning_v=-2.0)
+    design = solver.offset(knet, -20.0)
+    cam = SynthCamera().scaled(1200, 800)
+    syn = synthesize_nodes(
+        design,
+        views=8,
+        camera=cam,
+        board=SMALL_BOARD,
+        seed=7,
+        elevation=(12.0, 28.0),
+        occlusion=0.0,
+    )
+    hid = [v["hidden_by_walls"] for v in syn.truth["views"]]
+    assert sum(0.05 < f < 0.95 for h in hid for f in h.values()) >= 20  # partly hidden views
+    assert sum(f == 1.0 for h in hid for f in h.values()) >= 5  # wholly hidden views
+    res = measure_nodes(list(syn.images), design, cam_of(cam), board=SMALL_BOARD)
+    r = res.to_dict()
+    f = res.found
+    assert 0.75 * design.n_vertices <= f.sum() < design.n_vertices
+    for m in r["nodes"]["missing"]:
+        assert m["reason"] and np.isnan(res.positions[m["node"]]).all()
+    err = np.linalg.norm(res.positions - res.to_design_frame(syn.truth["marker_centres"]), axis=1)
+    sig = np.array([row["sigma"] for row in res.node_table])
+    assert math.sqrt(float(np.mean(err[f] ** 2))) <= 0.06  # mm
+    assert np.max(err[f] / (math.sqrt(3) * sig[f])) < 3.5  # no node far off its stated sigma

@@ -58,3 +58,59 @@ def test_synthesize_calibration_truth() -> None:
     assert syn.truth["camera"]["dist_coeffs"] == [-0.12, 0.05, 0.0, 0.0, 0.0]
     with pytest.raises(ValueError, match="scene"):
         synthesize("nothing")
+
+
+def test_a_wall_hides_half_a_marker() -> None:
+    """A wall between the camera and a square, over exactly its left half, hides half its
+    samples (closed form) and shows its grey there; the square's own walls never hide it."""
+    from scans.photo.synth import Texture, render_squares, render_walls
+
+    cam = SynthCamera((200, 200), 400.0, 400.0, 99.5, 99.5, 0.0, 0.0)
+    pose = np.eye(4)  # looking along +z from the origin
+    pose[:3, 3] = [0.0, 0.0, 0.0]
+    centre = np.array([[0.0, 0.0, 100.0]])
+    right, up = np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, -1.0, 0.0]])  # printed face to -z
+    white = Texture(np.full((4, 4), 255.0), np.ones((4, 4)), 10.0, origin=(-20.0, -20.0))
+    # the wall at z = 50 covers x < 0 over the square's whole height as the camera sees it
+    # (the square spans |x|, |y| <= 10 at z = 100, i.e. |x|, |y| <= 5 at z = 50)
+    wall = np.array(
+        [[[-20.0, -20.0, 50.0], [0.0, -20.0, 50.0], [0.0, 20.0, 50.0], [-20.0, 20.0, 50.0]]]
+    )
+    bg = np.zeros((200, 200))
+    img, depth, owner = render_walls(cam, pose, bg, wall, ss=4)
+    assert np.isfinite(depth).any() and np.allclose(depth[np.isfinite(depth)], 50.0)
+    hidden: dict[int, float] = {}
+    nodes = np.array([[5, 6]])  # the wall belongs to other nodes
+    out = render_squares(
+        cam,
+        pose,
+        img,
+        centre,
+        right,
+        up,
+        10.0,
+        [white],
+        ss=4,
+        walls=(depth, owner, nodes),
+        hidden=hidden,
+    )
+    assert hidden[0] == pytest.approx(0.5, abs=0.02)
+    # the square shows right of the image centre only: 255 there, the wall's grey left of it
+    assert out[99, 130] == pytest.approx(255.0) and out[99, 70] < 200.0
+    assert out[99, 70] == pytest.approx(img[99, 70])
+    # the same wall as one of the square's own walls (node 0) hides nothing
+    hidden2: dict[int, float] = {}
+    render_squares(
+        cam,
+        pose,
+        img,
+        centre,
+        right,
+        up,
+        10.0,
+        [white],
+        ss=4,
+        walls=(depth, owner, np.array([[0, 6]])),
+        hidden=hidden2,
+    )
+    assert hidden2 == {}
