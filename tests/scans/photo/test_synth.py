@@ -70,7 +70,8 @@ def test_a_wall_hides_half_a_marker() -> None:
     pose[:3, 3] = [0.0, 0.0, 0.0]
     centre = np.array([[0.0, 0.0, 100.0]])
     right, up = np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, -1.0, 0.0]])  # printed face to -z
-    white = Texture(np.full((4, 4), 255.0), np.ones((4, 4)), 10.0, origin=(-20.0, -20.0))
+    f32 = np.float32
+    white = Texture(np.full((4, 4), 255.0, f32), np.ones((4, 4), f32), 10.0, origin=(-20.0, -20.0))
     # the wall at z = 50 covers x < 0 over the square's whole height as the camera sees it
     # (the square spans |x|, |y| <= 10 at z = 100, i.e. |x|, |y| <= 5 at z = 50)
     wall = np.array(
