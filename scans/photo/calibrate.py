@@ -353,16 +353,23 @@ def write_calibration(
     coverage_path: str | os.PathLike[str] | None = None,
     inputs: Sequence[str | os.PathLike[str]] = (),
 ) -> list[Path]:
-    """Write ``camera.json`` and the coverage picture (``<stem>-coverage.png`` beside it)."""
+    """Write ``camera.json`` and the coverage picture (``<stem>-coverage.png`` beside it).
+
+    The images in ``views`` are named relative to the folder of ``camera.json``.
+    """
     import json
 
     from solver.io import atomic_write, refuse_inputs
+
+    from .report import relative_path
 
     p = Path(path)
     cp = Path(coverage_path) if coverage_path else p.with_name(p.stem + "-coverage.png")
     refuse_inputs([p, cp], inputs, FormatError)
     png = cal.coverage_png()
-    text = json.dumps(cal.to_dict(), indent=2, allow_nan=False) + "\n"
+    doc = cal.to_dict()
+    doc["views"] = [{**v, "image": relative_path(v["image"], p.parent)} for v in doc["views"]]
+    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
     with atomic_write(cp, "wb") as fh:
         fh.write(png)
     with atomic_write(p) as fh:

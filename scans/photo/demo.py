@@ -71,16 +71,14 @@ def stage(out_dir: Path, mesh: CMesh) -> list[str]:
     )
     res.write(d / "nodes", inputs=[design])
     r, t = res.to_dict(), syn.truth["metrics_top"]
-    # measurement error: the found nodes against the truth after the best rigid fit (the
-    # report's own frame comes from a fit onto the design, off by the as-built deviations)
-    from .nodes_report import procrustes
-
-    tw = np.array(syn.truth["marker_centres"])[res.found]
-    Tf = procrustes(tw, res.positions[res.found], np.ones(len(tw)))
-    err = np.linalg.norm(tw @ Tf[:3, :3].T + Tf[:3, 3] - res.positions[res.found], axis=1)
+    # the reported positions against the truth carried into the report's design frame by the
+    # report's own rule (the rigid fit onto the design)
+    f = res.found
+    truth = res.to_design_frame(np.array(syn.truth["marker_centres"]))
+    err = np.linalg.norm(res.positions[f] - truth[f], axis=1)
     lines.append(
         f"nodes: {r['nodes']['found']}/{r['nodes']['total']} from 8 photos, node RMS "
-        f"{math.sqrt(float(np.mean(err**2))):.3f} mm vs truth (stated "
+        f"{math.sqrt(float(np.mean(err**2))):.3f} mm vs truth in the report's frame (stated "
         f"{math.sqrt(3) * r['nodes']['sigma']['rms']:.3f} mm: sqrt(3) x sigma rms); "
         f"edge std/l {r['edge_length']['std_rel']:.4f}"
         f" (truth {t['edge_length']['std_rel']:.4f}), sphericity std/l "

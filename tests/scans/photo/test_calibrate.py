@@ -71,6 +71,10 @@ def test_cli_writes_camera_json(calib_set: Any, tmp_path: Any) -> None:
         assert k in doc
     assert doc["image_size"] == [800, 533] and len(doc["dist_coeffs"]) == 5
     assert set(doc["views"][0]) == {"image", "used", "rms_px", "corners", "reason"}
+    # the images named relative to camera.json's folder (given as absolute paths)
+    for v, n in zip(doc["views"], syn.names, strict=True):
+        assert not v["image"].startswith("/")
+        assert (tmp_path / v["image"]).resolve() == (d / n).resolve()
     assert doc["board"] == {
         "squares": [9, 6],
         "square": 30.0,
