@@ -333,21 +333,6 @@ def _bbox(
     return int(u0), int(v0), int(u1), int(v1)
 
 
-def _box_rays(
-    cam: SynthCamera, R: FloatArray, box: tuple[int, int, int, int], ss: int
-) -> FloatArray:
-    """World ray directions (rows ``R^T (x_u, y_u, 1)``: unit camera depth) of the ss x ss
-    samples of every pixel of ``box``, shape ((v1 - v0) ss, (u1 - u0) ss, 3)."""
-    u0, v0, u1, v1 = box
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    U, V = np.meshgrid(
-        (np.arange(u0, u1)[:, None] + off).reshape(-1),
-        (np.arange(v0, v1)[:, None] + off).reshape(-1),
-    )
-    xu, yu = cam.rays(U, V)
-    return np.asarray(np.stack([xu, yu, np.ones_like(xu)], axis=-1) @ R, dtype=np.float64)
-
-
 def render_walls(
     cam: SynthCamera,
     pose: FloatArray,
@@ -378,7 +363,10 @@ def render_walls(
         if box is None:
             continue
         u0, v0, u1, v1 = box
-        d = _box_rays(cam, R, box, ss)
+        XU, YU = _ray_grid(cam, ss)  # the lens's rays, shared with render_plane (float32)
+        xu = XU[v0 * ss : v1 * ss, u0 * ss : u1 * ss].astype(np.float64)
+        yu = YU[v0 * ss : v1 * ss, u0 * ss : u1 * ss].astype(np.float64)
+        d = np.stack([xu, yu, np.ones_like(xu)], axis=-1) @ R
         zb = depth[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
         sb = shade[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
         ob = owner[v0 * ss : v1 * ss, u0 * ss : u1 * ss]
