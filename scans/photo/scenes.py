@@ -14,8 +14,9 @@ by blur, noise, uneven light and occluding blobs:
   arc radius, hinge stations and kerf.
 * ``nodes``: an as-built model of a design (:func:`scans.simulate.as_built_model`
   deviations, or one given) with an ArUco marker on top of every hinge (centre
-  ``v + δ n(v)``, plane orthogonal to the hinge), standing beside the board,
-  photographed from ``views`` directions around it. Truth: marker centres and
+  ``v + δ n(v)``, plane orthogonal to the hinge) and its strip walls (which hide
+  the markers behind them), standing beside the board, photographed from
+  ``views`` directions around it. Truth: marker centres and
   axes in the board frame, the as-built meshes and their ``solver.check`` metrics.
 """
 
