@@ -29,7 +29,7 @@ The scanner
 * Points are sampled uniformly over the plate faces and kept only where a
   **viewpoint** sees them: a ray from each scanner position to the point
   (Open3D ``RaycastingScene`` against the triangulated as-built plates) must not
-  hit anything before it (tolerance thickness/4, so a plate hides its own back
+  hit anything before it (tolerance thickness/20, so a plate hides its own back
   face). The default scanner positions: four above the model at 45° elevation and
   two below at 60°, 1.5 model diagonals from its centre (azimuths turned by the
   seed); explicit positions (design frame, mm) may be given.
@@ -311,26 +311,33 @@ class _Plates:
         )
 
     def triangles(self, segments: int = RAY_SEGMENTS) -> tuple[FloatArray, IntArray]:
-        """Both faces of every plate as triangles (linear across the strip, ``segments`` along)."""
+        """Every plate as a closed box of triangles: both faces, the two long rims and
+        the two end caps (linear across the strip, ``segments`` along it)."""
         ne = len(self.E)
         k = segments + 1
         t = np.linspace(0.0, 1.0, k)
-        s = self.s_lo[:, None] + (self.s_hi - self.s_lo)[:, None] * t[None, :]  # (e, k)
-        verts, tris = [], []
-        base = 0
+        s = (self.s_lo[:, None] + (self.s_hi - self.s_lo)[:, None] * t[None, :]).reshape(-1)
+        e = np.repeat(np.arange(ne), k)
+        verts = []
         for face in (-1.0, 1.0):
             for tau in (-self.delta, self.delta):
-                e = np.repeat(np.arange(ne), k)
-                verts.append(
-                    self.points(e, s.reshape(-1), np.full(ne * k, tau), np.full(ne * k, face))
-                )
-            # vertex (e, j) of the lower row: base + e k + j; of the upper row: + ne k
-            lo = base + np.arange(ne)[:, None] * k + np.arange(segments)[None, :]
-            up = lo + ne * k
-            q = np.stack([lo, lo + 1, up + 1, up], axis=-1).reshape(-1, 4)
-            tris.append(np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]]))
-            base += 2 * ne * k
-        return np.concatenate(verts), np.concatenate(tris).astype(np.int64)
+                verts.append(self.points(e, s, np.full(ne * k, tau), np.full(ne * k, face)))
+
+        def row(face: int, r: int) -> IntArray:
+            # (e, k) vertex indices of the row (face, tau = -δ or +δ)
+            start = (2 * face + r) * ne * k
+            return np.asarray(start + np.arange(ne)[:, None] * k + np.arange(k)[None, :])
+
+        quads = []
+        for a, b in (((0, 0), (0, 1)), ((1, 0), (1, 1)), ((0, 0), (1, 0)), ((0, 1), (1, 1))):
+            A, B = row(*a), row(*b)  # two faces, then the two long rims
+            quads.append(np.stack([A[:, :-1], A[:, 1:], B[:, 1:], B[:, :-1]], axis=-1))
+        for j in (0, k - 1):  # the end caps
+            cap = [row(0, 0)[:, j], row(0, 1)[:, j], row(1, 1)[:, j], row(1, 0)[:, j]]
+            quads.append(np.stack(cap, axis=-1)[:, None, :])
+        q = np.concatenate([x.reshape(-1, 4) for x in quads])
+        tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+        return np.concatenate(verts), tris.astype(np.int64)
 
     def sample(self, count: int, rng: np.random.Generator) -> tuple[FloatArray, IntArray]:
         """``count`` points uniform over both faces of all plates (area ∝ wall length)."""
@@ -462,7 +469,7 @@ def _see(
 ) -> tuple[FloatArray, IntArray, FloatArray]:
     """About ``points`` visible surface points, their walls and the eye each was seen from."""
     tri_V, tri_F = plates.triangles()
-    eps = max(plates.thickness / 4, 1e-6 * float(np.ptp(tri_V)))
+    eps = max(plates.thickness / 20, 1e-6 * float(np.ptp(tri_V)))
     got_Q, got_e, got_eye = [], [], []
     have, ask = 0, points
     for _ in range(6):
