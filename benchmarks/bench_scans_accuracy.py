@@ -244,6 +244,24 @@ def _groups(rows: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, 
     return g
 
 
+def runs_table(title: str, rows: list[dict[str, Any]]) -> None:
+    """One row per run (the layout of the per-seed tables in docs/scans.md)."""
+    out = []
+    for r in rows:
+        if r["refused"]:
+            out.append([r["sim"], r["model"], r["seed"], r["status"], r["reason"][:60], "", "",
+                         ""])  # fmt: skip
+            continue
+        (et, st), err = r["truth"], np.array(r["node_err"])
+        out.append([r["sim"], r["model"], r["seed"], r["units"], f"{r['found']}/{r['total']}",
+                    f"{_fmt(r['edge'])} ({et:.4f}, {_pct(_dev(r['edge'], et))})",
+                    f"{_fmt(r['sph'])} ({st:.4f}, {_pct(_dev(r['sph'], st))})",
+                    _fmt(float(np.sqrt(np.mean(err**2))) if len(err) else None)])  # fmt: skip
+    _table(title, ["sim", "model", "seed", "scan units", "nodes found",
+                   "edge std/l measured (truth, dev)", "sphericity std/l measured (truth, dev)",
+                   "node RMS / l"], out)  # fmt: skip
+
+
 def _devs(rs: list[dict[str, Any]], key: str, i: int) -> list[float]:
     """Signed relative deviations from the truth of the runs that were analysed."""
     out = []
@@ -274,7 +292,7 @@ def accuracy_table(title: str, rows: list[dict[str, Any]], goal: bool = True) ->
                 row += [_pf(w5 >= math.ceil(0.9 * n))]
             out.append(row)
     head = ["sim", "model", "std", "runs", "within 15 %", "within 5 %", "mean dev",
-            "worst |dev|", "raw mean dev", "target", "pass"]  # fmt: skip
+            "worst abs dev", "raw mean dev", "target", "pass"]  # fmt: skip
     if goal:
         head.append("goal (90 % within 5 %)")
     _table(title, head, out)
@@ -332,7 +350,7 @@ def confidence_table(rows: list[dict[str, Any]]) -> None:
         out.append([sim, model, len(err), int(bad.sum()),
                     f"{100 * bad.mean():.1f} %" if len(err) else "n/a",
                     _fmt(rho, "+.2f"), _fmt(auc, ".2f"),
-                    _fmt(None if caught is None else 100 * caught, ".0f") + " %",
+                    "n/a" if caught is None else f"{100 * caught:.0f} %",
                     "rho <= -0.5, caught >= 80 %",
                     _pf(None if rho is None else rho <= -0.5),
                     _pf(None if caught is None else caught >= 0.8)])  # fmt: skip
@@ -521,6 +539,7 @@ def run_targets(a: argparse.Namespace, sims: list[str], models: list[str], seeds
 def print_tables(runs: dict[str, list[dict[str, Any]]], targets: list[str]) -> None:
     """One table per target."""
     if "accuracy" in targets:
+        runs_table("Every run (noise 0.0025 l)", runs["accuracy"])
         accuracy_table("Edge and sphericity std_rel vs truth (noise 0.0025 l)", runs["accuracy"])
     if "noise" in targets:
         accuracy_table("Noise 0.005 l", runs["noise"], goal=False)
