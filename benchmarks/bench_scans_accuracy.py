@@ -96,6 +96,7 @@ class Scan:
     edge: float  # true edge std / l
     sph: float  # true sphericity std / l
     l: float
+    mesh: solver.CMesh | None = None  # the true as-built mesh (for the found-subset truth)
 
 
 def make_scan(
@@ -120,14 +121,15 @@ def make_scan(
         t = s.truth["metrics"]
         l = float(solver.check(mesh).edge_length.mean)
         e, sp = t["edge_length"]["std_rel"], t["sphericity"]["std_rel"]
-        return Scan(s.points, s.as_built.vertices, s.transform, e, sp, l)
+        return Scan(s.points, s.as_built.vertices, s.transform, e, sp, l, s.as_built)
     from scans.simulate_plates import simulate_plates
 
     p = simulate_plates(mesh, seed=seed, points=points, noise=noise, outliers=outliers,
                         units=units, edge_std=edge_std, sphericity_std=sphericity_std,
                         cut=0.1)  # fmt: skip
     t = p.truth
-    return Scan(p.points, t.nodes, t.transform, t.edge_std_rel, t.sphericity_std_rel, t.l)
+    return Scan(p.points, t.nodes, t.transform, t.edge_std_rel, t.sphericity_std_rel, t.l,
+                t.as_built)  # fmt: skip
 
 
 def _get(d: dict[str, Any], *keys: str) -> Any:
@@ -136,6 +138,25 @@ def _get(d: dict[str, Any], *keys: str) -> Any:
             return None
         d = d.get(k)  # type: ignore[assignment]
     return d
+
+
+def subset_truth(scan: Scan, found: np.ndarray) -> list[float] | None:
+    """The true edge and sphericity std/l over the nodes an analysis found, with the
+    subsets of :func:`scans.asbuilt.measure` (faces with every node found; stars with
+    the node and its neighbours found): separates "measured wrongly" from "measured a
+    different subset" (near-flat nodes are often missing)."""
+    from scans.asbuilt import found_submesh, star_sphericity
+
+    if scan.mesh is None or not found.any():
+        return None
+    m = scan.mesh
+    N = np.asarray(m.normals)
+    try:
+        sub = solver.check(found_submesh(m, m.vertices, N, found))
+        _, _, sp = star_sphericity(m, m.vertices, N, found, sub.edge_length.mean)
+    except solver.MeshError:
+        return None
+    return [sub.edge_length.std_rel, sp["std_rel"]]
 
 
 def analyse(
@@ -177,6 +198,7 @@ def analyse(
         "sph_raw": _get(r, "sphericity", "std_rel_raw"),
         "sph_ci": _get(r, "sphericity", "std_rel_ci95"),
         "truth": [scan.edge, scan.sph],
+        "truth_found": subset_truth(scan, f) if nodes else None,
         "uncertain_count": _get(r, "nodes", "uncertain"),
         "mismatch": _get(r, "registration", "mismatch"),
         "node_err": err[f].tolist(),
@@ -244,6 +266,14 @@ def _groups(rows: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, 
     return g
 
 
+def _subset(r: dict[str, Any]) -> str:
+    tf = r.get("truth_found")
+    if not tf:
+        return "n/a"
+    return (f"{tf[0]:.4f}, {tf[1]:.4f} ({_pct(_dev(r['edge'], tf[0]))}, "
+            f"{_pct(_dev(r['sph'], tf[1]))})")  # fmt: skip
+
+
 def runs_table(title: str, rows: list[dict[str, Any]]) -> None:
     """One row per run (the layout of the per-seed tables in docs/scans.md)."""
     out = []
@@ -256,10 +286,11 @@ def runs_table(title: str, rows: list[dict[str, Any]]) -> None:
         out.append([r["sim"], r["model"], r["seed"], r["units"], f"{r['found']}/{r['total']}",
                     f"{_fmt(r['edge'])} ({et:.4f}, {_pct(_dev(r['edge'], et))})",
                     f"{_fmt(r['sph'])} ({st:.4f}, {_pct(_dev(r['sph'], st))})",
+                    _subset(r),
                     _fmt(float(np.sqrt(np.mean(err**2))) if len(err) else None)])  # fmt: skip
     _table(title, ["sim", "model", "seed", "scan units", "nodes found",
                    "edge std/l measured (truth, dev)", "sphericity std/l measured (truth, dev)",
-                   "node RMS / l"], out)  # fmt: skip
+                   "truth on the found nodes: edge, sph (dev)", "node RMS / l"], out)  # fmt: skip
 
 
 def _devs(rs: list[dict[str, Any]], key: str, i: int) -> list[float]:

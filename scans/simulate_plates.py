@@ -239,7 +239,10 @@ def plates_as_built(
     ``edge_std`` and ``sphericity_std`` (relative to l) are reached, on top of the
     design's own values in quadrature, by scaling the two offset amplitudes
     (secant steps on ``solver.check``, to 0.1 %). Zero for both gives the design
-    itself with tilted hinges (``hinge_tilt_deg=0``: the design).
+    itself with tilted hinges (``hinge_tilt_deg=0``: the design). Where walls cross at
+    small angles the offsets across the hinge alone can bend the stars more than
+    ``sphericity_std``: the as-built mesh then exceeds it (a warning is logged; the
+    truth is what :func:`solver.check` measures).
     """
     for name, val in (("edge_std", edge_std), ("sphericity_std", sphericity_std),
                       ("hinge_tilt_deg", hinge_tilt_deg)):  # fmt: skip
@@ -277,6 +280,12 @@ def plates_as_built(
         if sphericity_std > 0 and s > 0:
             b *= want_s / s
     mesh = built(a, b)
+    m = solver.check(mesh)
+    if sphericity_std > 0 and m.sphericity.std_rel > 1.05 * want_s:
+        # near a cusp the offsets across the hinge alone bend the stars more than asked
+        log.warning("plates as-built: sphericity std/l %.4f exceeds the target %.4f (the "
+                    "offsets across the hinge alone give it); the truth holds the real value",
+                    m.sphericity.std_rel, want_s)  # fmt: skip
     meta = dict(design.metadata)
     meta["as_built"] = {"simulator": "plates", "seed": seed, "across_scale": a, "along_scale": b,
                         "edge_std_target": edge_std, "sphericity_std_target": sphericity_std,
