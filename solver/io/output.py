@@ -447,6 +447,16 @@ class OutputFolder:
                     if d == self._created:
                         break
 
+    def _drop_stale(self, keep: set[str], subdirs: list[str]) -> None:
+        """Remove the owned files of an earlier run that this run did not write again
+        (files in a subfolder match as ``sub/name``)."""
+        assert self.owned is not None
+        for d in (".", *subdirs):
+            for old in sorted((self.out / d).iterdir()):
+                rel = old.name if d == "." else f"{d}/{old.name}"
+                if self.owned.match(rel) and rel not in keep and old.is_file():
+                    old.unlink()
+
     def _commit(self) -> None:
         """Rename the staged files into place and drop the stale owned ones: the only
         step that changes ``out_dir``, with SIGINT and SIGTERM held back."""
@@ -468,12 +478,7 @@ class OutputFolder:
             for name in written:
                 os.replace(self._stage / name, self.out / name)
             if self.owned is not None:
-                keep = set(written)
-                for d in (".", *subdirs):  # subfolder files match as "sub/name"
-                    for old in sorted((self.out / d).iterdir()):
-                        rel = old.name if d == "." else f"{d}/{old.name}"
-                        if self.owned.match(rel) and rel not in keep and old.is_file():
-                            old.unlink()
+                self._drop_stale(set(written), subdirs)
             self._release()
             shutil.rmtree(self._stage, ignore_errors=True)
             self._stage = None
