@@ -244,10 +244,19 @@ class _Levels:
         return T, evaluate(self.tree, self.Pq, T, self.tau)[0]
 
     def refine(self, T: FloatArray) -> tuple[FloatArray, float]:
-        """The shape level, then :meth:`refine_local`."""
+        """The shape level, then :meth:`refine_local`; :meth:`refine_local` alone when the
+        shape level lowered the fitness.
+
+        On a small or nearly flat model the shape level has a few dozen points on
+        one sheet and point-to-plane ICP can slide off (the 4 x 4 K-net: every
+        candidate ended at fitness 0).
+        """
         L = self.length
-        T = _icp(self.src_l, self.tgt_l, T, [6 * L, 3 * L, 1.5 * L], L, 30)
-        return self.refine_local(T)
+        f0 = evaluate(self.tree, self.Pq, T, self.tau)[0]
+        Ts = _icp(self.src_l, self.tgt_l, T, [6 * L, 3 * L, 1.5 * L], L, 30)
+        if evaluate(self.tree, self.Pq, Ts, self.tau)[0] >= f0:
+            return self.refine_local(Ts)
+        return max(self.refine_local(Ts), self.refine_local(T), key=lambda r: r[1])
 
     def refine_medium(self, T: FloatArray) -> tuple[FloatArray, float]:
         """ICP at l/10, judged on the medium points."""

@@ -40,6 +40,7 @@ from .model import (
     strip_model,
 )
 from .nodes import NodeFit, recover_nodes
+from .outliers import density_filter
 from .register import Registration
 from .register import register as register_points
 from .units import UnitsChoice, choose_units, robust_size
@@ -63,8 +64,8 @@ class LoadedScan:
     total : points in the file (before any subsampling on load).
     units : the scan's unit and how it was chosen.
     points : (k, 3) float64 every loaded point, mm (the node fits trim their own outliers).
-    kept : (j, 3) float64 the points left by the statistical outlier removal, mm
-        (registration and distances).
+    kept : (j, 3) float64 the points left by the density filter, mm (registration,
+        mismatch and distances; :mod:`scans.outliers`).
     colors : (j, 3) float64 in [0, 1] of the kept points, or None.
     wall_points, wall_normals : (p, 3) float64 the design's walls sampled every l/25
         and their unit normals (the registration's target).
@@ -170,15 +171,10 @@ def set_threads(threads: int | None) -> None:
         o3d.utility.set_max_threads(int(threads))
 
 
-def _outlier_free(P: FloatArray, name: str) -> IntArray:
-    """Indices of the points kept by statistical outlier removal (20 neighbours, 2 sigma)."""
-    import open3d
-
-    o3d: Any = open3d  # the bundled stubs are incomplete
-
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
-    _, ind = pc.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
-    kept = np.asarray(ind, dtype=np.int64)
+def _outlier_free(P: FloatArray, name: str, seed: int = 0) -> IntArray:
+    """Indices of the points kept by the density filter (:func:`scans.outliers.density_filter`:
+    voxel blocks sized from the scan's own point spacing)."""
+    kept = density_filter(P, seed=seed).kept
     if len(kept) < MIN_POINTS:
         raise ScanError(f"{name}: only {len(kept)} points are left after outlier removal")
     return kept
@@ -213,9 +209,9 @@ def load(
     )
     uc = choose_units(data.points, robust_size(D), units)
     P = data.points * uc.to_mm
-    # outlier removal thins the band edges that give the node heights: it is used for
-    # registration and distances only; node fits trim their own outliers
-    ind = _outlier_free(P, scan_name)
+    # the density filter is for registration, mismatch and distances; the node fits take
+    # every point and trim their own outliers
+    ind = _outlier_free(P, scan_name, seed)
     colors = data.colors[ind] if data.colors is not None else None
     return LoadedScan(model, scan_name, data.format, data.total, uc, P, P[ind], colors, D, Dn)
 
