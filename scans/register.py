@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .mismatch import SUPPORT_MAX, SUPPORT_SPACINGS, Mismatch
+
 FloatArray = NDArray[np.float64]
 
 log = logging.getLogger(__name__)
@@ -43,6 +45,11 @@ class Registration:
     tau : inlier distance, mm.
     voxel : voxel size of the global registration, mm.
     candidates : the poses tried (fitness, rotation angle to the winner, source).
+    coverage_radius : mm, a design sample within this of a scan point is covered
+        (``tau``, or more on a sparse scan: 2.5 times the median spacing of the
+        fine ICP points, at most 0.15 l).
+    mismatch : the two-way comparison of design and scan (:mod:`scans.mismatch`),
+        set by :func:`scans.stages.register`; None before.
     """
 
     transform: FloatArray
@@ -54,8 +61,11 @@ class Registration:
     tau: float
     voxel: float
     candidates: list[dict[str, Any]] = field(default_factory=list)
+    coverage_radius: float = math.nan
+    mismatch: Mismatch | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        """``registration`` of ``report.json`` (before the report's final transform)."""
         return {
             "fitness": self.fitness,
             "rmse": self.rmse,
@@ -67,6 +77,8 @@ class Registration:
             "tau": self.tau,
             "voxel": self.voxel,
             "candidates": self.candidates,
+            "coverage_radius": self.coverage_radius,
+            "mismatch": self.mismatch.to_dict() if self.mismatch is not None else None,
         }
 
 
@@ -406,6 +418,26 @@ def _candidate_table(
     return info, amb
 
 
+def _coverage(
+    Q: FloatArray, design_points: FloatArray, tau: float, length: float
+) -> tuple[float, float]:
+    """The fraction of the design samples with a scan point of ``Q`` (design frame) nearby,
+    and the radius used.
+
+    The radius adapts to the scan's spacing: on a large model the fine ICP's
+    points lie a few mm apart, so a fixed ``tau`` = 0.05 l counted a fully
+    scanned 40 x 30 model as 49 % covered.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(Q)
+    S = Q[:: max(1, len(Q) // 20_000)]
+    spacing = float(np.median(tree.query(S, k=2)[0][:, 1])) if len(Q) > 1 else 0.0
+    r = float(np.clip(SUPPORT_SPACINGS * spacing, tau, SUPPORT_MAX * length))
+    dd, _ = tree.query(design_points[:: max(1, len(design_points) // 50_000)], k=1)
+    return float(np.mean(dd < r)), r
+
+
 def _final(
     lv: _Levels,
     refined: list[Candidate],
@@ -416,7 +448,6 @@ def _final(
 ) -> Registration:
     """The winner refined by the fine ICP (and a scale), with its fitness, coverage and
     ambiguity."""
-    from scipy.spatial import cKDTree
 
     tau = lv.tau
     t0 = time.perf_counter()
@@ -427,10 +458,8 @@ def _final(
         T = _estimate_scale(lv.Pf, T, lv.tree, design_normals, design_points, tau)
         scale = float(np.cbrt(np.linalg.det(T[:3, :3])))
     fit, rmse, _ = evaluate(lv.tree, lv.Pf, T, tau)
-    # coverage: design samples near the scan
     Q = lv.Pf @ T[:3, :3].T + T[:3, 3]
-    dd, _ = cKDTree(Q).query(design_points[:: max(1, len(design_points) // 50_000)], k=1)
-    coverage = float(np.mean(dd < tau))
+    coverage, r_cov = _coverage(Q, design_points, tau, lv.length)
     cand_info, amb = _candidate_table(refined, scan.mean(0), lv.length)
     log.info(
         "registration: fitness %.3f, rmse %.4f mm, coverage %.3f, ambiguity %.3f",
@@ -439,7 +468,7 @@ def _final(
         coverage,
         amb,
     )
-    return Registration(T, scale, fit, rmse, coverage, amb, tau, lv.voxel, cand_info)
+    return Registration(T, scale, fit, rmse, coverage, amb, tau, lv.voxel, cand_info, r_cov)
 
 
 def register(

@@ -57,16 +57,27 @@ def stats(x: FloatArray) -> dict[str, float]:
 
 
 def status_and_warnings(reg: Registration, found: NDArray[np.bool_]) -> tuple[str, list[str]]:
-    """``"ok"`` or ``"ambiguous"`` (a clearly different pose fits >= 90 % as well), and the
-    warnings: ambiguity, low coverage, missing nodes."""
+    """The report's ``status`` and ``warnings``.
+
+    ``"mismatch"`` when the scan and the design differ beyond a limit of
+    ``registration.mismatch`` (:mod:`scans.mismatch`: design walls missing in the
+    scanned region, or scan points off the design); else ``"ambiguous"`` when a
+    clearly different pose fits >= 90 % as well; else ``"ok"``. Warnings:
+    mismatch above its ``warn`` thresholds, ambiguity, low coverage, missing nodes.
+    """
     warnings: list[str] = []
     status = "ok"
+    mm = reg.mismatch
     if reg.ambiguity >= 0.9 * reg.fitness:
         status = "ambiguous"
         warnings.append(
             f"a clearly different pose fits almost as well (fitness {reg.ambiguity:.3f} vs "
             f"{reg.fitness:.3f}): the design may be symmetric; node labels may be swapped"
         )
+    if mm is not None and mm.warned:
+        warnings.insert(0, mm.message())
+        if mm.mismatched:
+            status = "mismatch"
     if reg.coverage < 0.5:
         warnings.append(f"the scan covers only {reg.coverage:.0%} of the design model")
     n_miss = int((~found).sum())
@@ -76,8 +87,9 @@ def status_and_warnings(reg: Registration, found: NDArray[np.bool_]) -> tuple[st
 
 
 def scan_section(loaded: LoadedScan) -> dict[str, Any]:
-    """``scan``: path, format and point counts."""
+    """``scan``: path, format, point counts and the outlier filter's sizes (mm)."""
     n = len(loaded.points)
+    of = loaded.outlier_filter
     return {
         "path": loaded.name,
         "format": loaded.format,
@@ -85,6 +97,7 @@ def scan_section(loaded: LoadedScan) -> dict[str, Any]:
         "points_loaded": int(n),
         "points_used": int(len(loaded.kept)),
         "outliers_removed": int(n - len(loaded.kept)),
+        "outlier_filter": of.to_dict() if of is not None else None,
         "colors": loaded.colors is not None,
     }
 

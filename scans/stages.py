@@ -31,6 +31,7 @@ from solver.geometry import procrustes
 from .errors import RegistrationError, ScanError
 from .heights import refine_heights
 from .load import MAX_POINTS, PointData, load_points
+from .mismatch import mismatch
 from .model import (
     StripModel,
     Surface,
@@ -40,7 +41,7 @@ from .model import (
     strip_model,
 )
 from .nodes import NodeFit, recover_nodes
-from .outliers import density_filter
+from .outliers import DensityFilter, density_filter
 from .register import Registration
 from .register import register as register_points
 from .units import UnitsChoice, choose_units, robust_size
@@ -69,6 +70,7 @@ class LoadedScan:
     colors : (j, 3) float64 in [0, 1] of the kept points, or None.
     wall_points, wall_normals : (p, 3) float64 the design's walls sampled every l/25
         and their unit normals (the registration's target).
+    outlier_filter : the density filter's sizes (mm) that gave ``kept``, or None.
     """
 
     model: StripModel
@@ -81,6 +83,7 @@ class LoadedScan:
     colors: FloatArray | None = field(repr=False)
     wall_points: FloatArray = field(repr=False)
     wall_normals: FloatArray = field(repr=False)
+    outlier_filter: DensityFilter | None = None
 
     def as_built_metadata(self) -> dict[str, Any]:
         """``metadata`` of the as-built mesh (``as_built.cmesh.json``)."""
@@ -171,13 +174,13 @@ def set_threads(threads: int | None) -> None:
         o3d.utility.set_max_threads(int(threads))
 
 
-def _outlier_free(P: FloatArray, name: str, seed: int = 0) -> IntArray:
-    """Indices of the points kept by the density filter (:func:`scans.outliers.density_filter`:
-    voxel blocks sized from the scan's own point spacing)."""
-    kept = density_filter(P, seed=seed).kept
-    if len(kept) < MIN_POINTS:
-        raise ScanError(f"{name}: only {len(kept)} points are left after outlier removal")
-    return kept
+def _outlier_free(P: FloatArray, name: str, seed: int = 0) -> DensityFilter:
+    """The density filter of ``P`` (:func:`scans.outliers.density_filter`: voxel blocks
+    sized from the scan's own point spacing); ScanError when too few points are left."""
+    filt = density_filter(P, seed=seed)
+    if len(filt.kept) < MIN_POINTS:
+        raise ScanError(f"{name}: only {len(filt.kept)} points are left after outlier removal")
+    return filt
 
 
 def load(
@@ -211,9 +214,10 @@ def load(
     P = data.points * uc.to_mm
     # the density filter is for registration, mismatch and distances; the node fits take
     # every point and trim their own outliers
-    ind = _outlier_free(P, scan_name, seed)
+    filt = _outlier_free(P, scan_name, seed)
+    ind = filt.kept
     colors = data.colors[ind] if data.colors is not None else None
-    return LoadedScan(model, scan_name, data.format, data.total, uc, P, P[ind], colors, D, Dn)
+    return LoadedScan(model, scan_name, data.format, data.total, uc, P, P[ind], colors, D, Dn, filt)
 
 
 def register(
@@ -234,6 +238,9 @@ def register(
     Raises
     ------
     RegistrationError : the fitness is below ``min_fitness`` (no deviations are made up).
+
+    A registered scan also gets its two-way comparison with the design
+    (:func:`scans.mismatch.mismatch` on the kept points): ``reg.mismatch``.
     """
     check_fitness(min_fitness)
     set_threads(threads)
@@ -259,7 +266,10 @@ def register(
                 "coverage": reg.coverage,
             },
         )
-    return reg
+    T = reg.transform
+    registered = loaded.kept @ T[:3, :3].T + T[:3, 3]
+    mm = mismatch(model, registered, tau=reg.tau, design_points=loaded.wall_points, seed=seed)
+    return replace(reg, mismatch=mm)
 
 
 def _apply(T: FloatArray, P: FloatArray) -> FloatArray:

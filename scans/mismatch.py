@@ -1,0 +1,221 @@
+"""Design mismatch: does the registered scan show the design's walls, and only those?
+
+A high registration fitness only says that the scan's points lie near *some*
+design wall. A scan of a different design of the same family passes that test
+(a brick-wall hex against its quad design: every hex wall is a quad wall). Two
+fractions compare the design with the scan both ways (issue #17, item 5):
+
+* ``design_unsupported``: of the design walls *in the region the scan covers*,
+  the fraction the scan does not show. A wall is *supported* when at least
+  :data:`SUPPORTED` of its middle part (``s`` in [0.3, 0.7] along the edge,
+  the whole width: away from the hinges, where the other walls of a node meet
+  it) has a scan point within the support radius. Its region is covered when
+  at least :data:`COVERED` of the other walls of its faces are supported; so a
+  partial scan or a large hole does not count the walls it never saw, while a
+  wall missing among present ones does (the supported walls are in the region
+  by definition). A hole about the size of one wall centred on it looks like a
+  missing wall (at most one wall per such hole), so the status needs at least
+  :data:`MIN_WALLS` missing walls.
+* ``scan_off_design``: the fraction of the scan's points (after the density
+  filter) farther than :data:`OFF_DISTANCE` ``* l`` from every design wall.
+
+``warn`` and ``limit`` are the thresholds (:data:`WARN`, :data:`LIMIT`, chosen
+from the measurements in ``docs/scans.md``): above ``warn`` the report warns,
+above ``limit`` its ``status`` is ``"mismatch"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .model import StripModel, t_range, wall_points
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Parameters ``s`` along a wall of its middle part (away from the hinges).
+MIDDLE_S = (0.3, 0.4, 0.5, 0.6, 0.7)
+#: Samples across a wall.
+ACROSS = 5
+#: A wall is supported when this fraction of its middle samples has a scan point near it.
+SUPPORTED = 0.5
+#: A wall's region is covered when this fraction of the other walls of its faces is supported.
+COVERED = 0.75
+#: Scan points farther than this times l from every design wall are off the design.
+OFF_DISTANCE = 0.1
+#: The support radius: this many times the scan's median point spacing ...
+SUPPORT_SPACINGS = 2.5
+#: ... but at most this times l (the middle of a missing wall is >= 0.3 l sin(angle)
+#: from the walls that meet at its ends) ...
+SUPPORT_MAX = 0.15
+#: At most this many scan points are used (a seeded random subset) ...
+MAX_POINTS = 200_000
+#: ... and about this many of them for ``scan_off_design`` (a fraction: +-0.5 % at 10 %).
+OFF_POINTS = 50_000
+#: ``status`` is ``"mismatch"`` by ``design_unsupported`` only when at least this many
+#: walls are missing: a hole the size of one wall, centred on it, looks like a missing
+#: wall, and on a small model (the 4 x 4 K-net: 24 walls) three such holes are 15 %.
+MIN_WALLS = 4
+#: ``[design_unsupported, scan_off_design]`` above which the report warns.
+WARN = (0.05, 0.05)
+#: ``[design_unsupported, scan_off_design]`` above which the status is ``"mismatch"``.
+LIMIT = (0.10, 0.10)
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """The result of :func:`mismatch`.
+
+    Attributes
+    ----------
+    design_unsupported : fraction of the design walls in the scanned region (the
+        supported ones and those whose face neighbours are) that have no support in
+        the scan.
+    scan_off_design : fraction of scan points farther than ``off_distance`` from
+        every design wall.
+    walls_unsupported : (u,) int64 the unsupported walls (design edge indices).
+    walls_covered : number of design walls in the scanned region.
+    support_radius : mm; off_distance : mm.
+    warn, limit : the thresholds, ``(design_unsupported, scan_off_design)``.
+    """
+
+    design_unsupported: float
+    scan_off_design: float
+    walls_unsupported: IntArray
+    walls_covered: int
+    support_radius: float
+    off_distance: float
+    warn: tuple[float, float] = WARN
+    limit: tuple[float, float] = LIMIT
+
+    @property
+    def values(self) -> tuple[float, float]:
+        return (self.design_unsupported, self.scan_off_design)
+
+    @property
+    def warned(self) -> bool:
+        """Either fraction above its ``warn`` threshold."""
+        return any(v > w for v, w in zip(self.values, self.warn, strict=True))
+
+    @property
+    def mismatched(self) -> bool:
+        """Either fraction above its ``limit`` (``design_unsupported`` with at least
+        :data:`MIN_WALLS` walls): the scan is not of this design."""
+        walls = self.design_unsupported > self.limit[0] and len(self.walls_unsupported) >= MIN_WALLS
+        return walls or self.scan_off_design > self.limit[1]
+
+    def message(self) -> str:
+        """One line saying what differs (for the report's warnings)."""
+        return (
+            f"the scan and the design differ: {self.design_unsupported:.1%} of the design's "
+            f"walls in the scanned region are not in the scan ({len(self.walls_unsupported)} "
+            f"of {self.walls_covered}), {self.scan_off_design:.1%} of the scan's points are "
+            f"off the design (thresholds: warn {self.warn[0]:.0%}/{self.warn[1]:.0%}, "
+            f"mismatch {self.limit[0]:.0%}/{self.limit[1]:.0%})"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """``registration.mismatch`` of ``report.json``."""
+        return {
+            "design_unsupported": self.design_unsupported,
+            "scan_off_design": self.scan_off_design,
+            "warn": list(self.warn),
+            "limit": list(self.limit),
+            "walls_unsupported": [int(e) for e in self.walls_unsupported],
+            "walls_covered": self.walls_covered,
+            "support_radius": self.support_radius,
+            "off_distance": self.off_distance,
+        }
+
+
+def middle_samples(model: StripModel) -> tuple[FloatArray, IntArray]:
+    """Points on the middle part of every wall (:data:`MIDDLE_S` x :data:`ACROSS`) and the
+    wall (edge index) of each."""
+    E = model.mesh.edges
+    lo, hi = t_range(model.surface)
+    s0, t0 = np.meshgrid(np.asarray(MIDDLE_S), np.linspace(lo, hi, ACROSS), indexing="ij")
+    per = s0.size
+    edge = np.repeat(np.arange(len(E), dtype=np.int64), per)
+    s = np.tile(s0.reshape(-1), len(E))
+    t = np.tile(t0.reshape(-1), len(E))
+    P, _ = wall_points(model.mesh.vertices, model.normals, E, model.delta, s, t, edge)
+    return P, edge
+
+
+def neighbour_support(model: StripModel, supported: NDArray[np.bool_]) -> FloatArray:
+    """For each wall, the fraction of the other walls of its faces that are supported."""
+    mesh = model.mesh
+    FE = mesh.half_edge_edge  # (m, k) the edges of each face
+    k = FE.shape[1]
+    face_sup = supported[FE].sum(axis=1)
+    EF = mesh.edge_faces  # (e, 2), -1 on the boundary side
+    has = EF >= 0
+    sup_e = supported.astype(np.int64)
+    num = np.where(has, face_sup[np.maximum(EF, 0)] - sup_e[:, None], 0).sum(axis=1)
+    den = np.where(has, k - 1, 0).sum(axis=1)
+    return np.asarray(num / np.maximum(den, 1), dtype=np.float64)
+
+
+def _spacing(Q: FloatArray, tree: Any) -> float:
+    """The median nearest-neighbour distance of the scan points."""
+    S = Q[:: max(1, len(Q) // 20_000)]
+    d, _ = tree.query(S, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def mismatch(
+    model: StripModel,
+    points: FloatArray,
+    *,
+    tau: float,
+    design_points: FloatArray | None = None,
+    seed: int = 0,
+) -> Mismatch:
+    """Compare the design's walls with the registered scan both ways.
+
+    Parameters
+    ----------
+    model : the design's strip model (mm).
+    points : (k, 3) float64 scan points in the design frame, mm, outliers removed.
+    tau : the registration's inlier distance, mm (the smallest support radius).
+    design_points : (p, 3) float64 dense samples of the whole design walls, about
+        l/25 apart (:attr:`scans.stages.LoadedScan.wall_points`); default: the
+        middle samples only (then points near the hinges count as off the design).
+    seed : seeds the subset of at most :data:`MAX_POINTS` points.
+    """
+    from scipy.spatial import cKDTree
+
+    L = model.length
+    Q = np.asarray(points, dtype=np.float64)
+    if len(Q) > MAX_POINTS:
+        rng = np.random.default_rng([seed, 41])
+        Q = Q[np.sort(rng.choice(len(Q), MAX_POINTS, replace=False))]
+    n_walls = len(model.mesh.edges)
+    if len(Q) < 2:
+        return Mismatch(1.0, 1.0, np.arange(n_walls), n_walls, tau, OFF_DISTANCE * L)
+    qtree = cKDTree(Q)
+    radius = float(np.clip(SUPPORT_SPACINGS * _spacing(Q, qtree), tau, SUPPORT_MAX * L))
+    M, edge = middle_samples(model)
+    d, _ = qtree.query(M, distance_upper_bound=radius)
+    hit = np.bincount(edge, weights=np.isfinite(d), minlength=n_walls)
+    per = np.bincount(edge, minlength=n_walls)
+    supported = hit >= SUPPORTED * per
+    covered = supported | (neighbour_support(model, supported) >= COVERED)
+    unsupported = np.flatnonzero(covered & ~supported).astype(np.int64)
+    n_cov = int(covered.sum())
+    D = design_points if design_points is not None else M
+    off = OFF_DISTANCE * L
+    S = Q[:: max(1, len(Q) // OFF_POINTS)]
+    dd, _ = cKDTree(D).query(S, distance_upper_bound=off)
+    return Mismatch(
+        design_unsupported=len(unsupported) / n_cov if n_cov else 0.0,
+        scan_off_design=float(np.mean(~np.isfinite(dd))),
+        walls_unsupported=unsupported,
+        walls_covered=n_cov,
+        support_radius=radius,
+        off_distance=off,
+    )
