@@ -1,0 +1,168 @@
+"""Benchmark: the registration part of a scan analysis (load, outlier filter, register,
+mismatch), stage by stage, against a plain Open3D peer in the same run. Run by hand:
+
+    .venv/bin/python benchmarks/bench_scans_register.py [--rows 25 --cols 12]
+        [--points 1000000] [--outliers 0.01] [--seed 0] [--json out.json]
+
+The scan is a simulated as-built demo model (l = 20 mm, rows x cols nodes, the
+simulator's defaults: noise 0.0025 l, 3 holes, a random rigid motion, mm) with
+the given clutter fraction. Printed, in seconds:
+
+* **fabkit**: ``stages.load`` (unit detection, wall samples, the density filter
+  of :mod:`scans.outliers`, timed alone as well), ``stages.register`` (FPFH +
+  RANSAC from 3 seeds, lattice search, robust ICP, then the two-way mismatch,
+  timed alone as well);
+* **peer filter**: Open3D's statistical outlier removal (20 neighbours, 2 sigma:
+  the filter used before) on the same points;
+* **peer registration**: plain Open3D on the peer's kept points: FPFH + RANSAC
+  (one seed) on voxel l/4 clouds, then point-to-plane ICP (L2 loss) at 0.05 l.
+
+Pose error: the mean distance of the as-built nodes carried by the simulator's
+motion and back by the method's pose, relative to l (0 is a perfect pose).
+Ratios are fabkit / peer in the same run (the machine is shared: absolute
+times vary with its load).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
+
+import solver  # noqa: E402
+
+
+def _pose_error(T: np.ndarray, sim: Any, length: float) -> float:
+    M = T @ sim.transform
+    V = sim.as_built.vertices
+    return float(np.linalg.norm(V @ M[:3, :3].T + M[:3, 3] - V, axis=1).mean() / length)
+
+
+def _peer(P: np.ndarray, loaded: Any, sim: Any) -> dict[str, float]:
+    """Open3D's statistical filter, then plain FPFH + RANSAC + point-to-plane ICP."""
+    import open3d as o3d
+
+    from scans.register import _cloud, _fpfh
+
+    reg = o3d.pipelines.registration
+    L = loaded.model.length
+    t0 = time.perf_counter()
+    pc = _cloud(P)
+    _, ind = pc.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+    t1 = time.perf_counter()
+    v = L / 4
+    src = pc.select_by_index(ind).voxel_down_sample(v)
+    tgt = _cloud(loaded.wall_points, loaded.wall_normals).voxel_down_sample(v)
+    fs, ft = _fpfh(src, v), _fpfh(tgt, v)
+    o3d.utility.random.seed(0)
+    res = reg.registration_ransac_based_on_feature_matching(
+        src, tgt, fs, ft, True, 1.5 * v,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+         reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
+        reg.RANSACConvergenceCriteria(30_000, 0.999),
+    )  # fmt: skip
+    icp = reg.registration_icp(
+        src, tgt, 0.05 * L, res.transformation, reg.TransformationEstimationPointToPlane()
+    )
+    t2 = time.perf_counter()
+    return {
+        "filter_s": t1 - t0,
+        "register_s": t2 - t1,
+        "kept": float(len(ind)),
+        "fitness": float(icp.fitness),
+        "pose_error_rel": _pose_error(np.asarray(icp.transformation), sim, L),
+    }
+
+
+def run(rows: int, cols: int, points: int, outliers: float, seed: int) -> dict[str, Any]:
+    import open3d as o3d
+
+    from scans import stages
+    from scans.mismatch import mismatch
+    from scans.outliers import density_filter
+    from scans.simulate import simulate
+
+    o3d.utility.set_max_threads(1)
+    mesh = solver.demo_mesh(rows=rows, cols=cols)
+    sim = simulate(mesh, seed=seed, points=points, outliers=outliers)
+    P = sim.points
+    t0 = time.perf_counter()
+    loaded = stages.load(P, mesh, units="mm", seed=seed)
+    t1 = time.perf_counter()
+    density_filter(P, seed=seed)
+    t2 = time.perf_counter()
+    reg = stages.register(loaded, seed=seed)
+    t3 = time.perf_counter()
+    T = reg.transform
+    mismatch(loaded.model, loaded.kept @ T[:3, :3].T + T[:3, 3], tau=reg.tau,
+             design_points=loaded.wall_points, seed=seed)  # fmt: skip
+    t4 = time.perf_counter()
+    mm = reg.mismatch
+    assert mm is not None
+    ours = {
+        "load_s": t1 - t0,
+        "filter_s": t2 - t1,
+        "register_s": t3 - t2,
+        "mismatch_s": t4 - t3,
+        "kept": float(len(loaded.kept)),
+        "fitness": reg.fitness,
+        "coverage": reg.coverage,
+        "design_unsupported": mm.design_unsupported,
+        "scan_off_design": mm.scan_off_design,
+        "pose_error_rel": _pose_error(T, sim, loaded.model.length),
+    }
+    peer = _peer(P, loaded, sim)
+    return {
+        "model": f"{rows}x{cols}",
+        "nodes": mesh.n_vertices,
+        "points": len(P),
+        "outliers": outliers,
+        "fabkit": ours,
+        "peer": peer,
+        "ratio_filter": ours["filter_s"] / peer["filter_s"],
+        "ratio_register": (ours["load_s"] + ours["register_s"])
+        / (peer["filter_s"] + peer["register_s"]),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=25)
+    ap.add_argument("--cols", type=int, default=12)
+    ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--outliers", type=float, default=0.01)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    r = run(a.rows, a.cols, a.points, a.outliers, a.seed)
+    f, p = r["fabkit"], r["peer"]
+    print(f"{r['model']} ({r['nodes']} nodes), {r['points']} points, clutter {a.outliers:.0%}")
+    print(
+        f"  fabkit: load {f['load_s']:.1f} s (density filter {f['filter_s']:.2f} s), register "
+        f"{f['register_s']:.1f} s (mismatch {f['mismatch_s']:.2f} s); fitness {f['fitness']:.3f},"
+        f" coverage {f['coverage']:.3f}, pose error {f['pose_error_rel']:.4f} l, mismatch "
+        f"{f['design_unsupported']:.3f}/{f['scan_off_design']:.3f}"
+    )
+    print(
+        f"  peer:   statistical filter {p['filter_s']:.2f} s, FPFH+RANSAC+ICP "
+        f"{p['register_s']:.1f} s; fitness {p['fitness']:.3f}, pose error "
+        f"{p['pose_error_rel']:.4f} l"
+    )
+    print(
+        f"  ratio fabkit/peer: filter {r['ratio_filter']:.2f}, "
+        f"filter+registration {r['ratio_register']:.2f}"
+    )
+    if a.json:
+        Path(a.json).write_text(json.dumps(r, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
