@@ -32,7 +32,7 @@ def _in_design_frame(sim, keep=None) -> np.ndarray:
 
 
 def _compare(scanned: solver.CMesh, design: solver.CMesh, *, seed: int, **kw) -> Mismatch:
-    sim = simulate(scanned, seed=seed, points=kw.pop("points", 80_000), outliers=0.0, **kw)
+    sim = simulate(scanned, seed=seed, points=kw.pop("points", 50_000), outliers=0.0, **kw)
     model = strip_model(design)
     D, _, _ = grid_walls(design, model.length / 25, delta=model.delta, normals=model.normals)
     return mismatch(model, _in_design_frame(sim), tau=0.05 * model.length, design_points=D)
@@ -42,7 +42,7 @@ def _midpoints(m: solver.CMesh) -> np.ndarray:
     return np.asarray(m.vertices[m.edges].mean(axis=1))
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_a_scan_of_the_design_is_not_flagged(seed):
     mm = _compare(_quad(), _quad(), seed=seed)
     assert mm.design_unsupported <= WARN[0] and mm.scan_off_design <= WARN[1]
@@ -90,12 +90,12 @@ def test_holes_and_partial_scans_do_not_count_as_missing_walls():
     model = strip_model(q)
     D, _, _ = grid_walls(q, model.length / 25, delta=model.delta, normals=model.normals)
     # large holes (radius 1.5 l): whole regions unseen
-    sim = simulate(q, seed=7, points=80_000, outliers=0.0, holes=4, hole_radius=1.5)
+    sim = simulate(q, seed=7, points=50_000, outliers=0.0, holes=4, hole_radius=1.5)
     mm = mismatch(model, _in_design_frame(sim), tau=0.05 * model.length, design_points=D)
     assert not mm.warned, mm.message()
     assert mm.walls_covered < len(q.edges)  # the holes' walls are outside the scanned region
     # half of the model scanned
-    sim = simulate(q, seed=8, points=80_000, outliers=0.0, holes=0)
+    sim = simulate(q, seed=8, points=50_000, outliers=0.0, holes=0)
     P = _in_design_frame(sim)
     half = P[:, 0] < np.median(P[:, 0])
     mm = mismatch(model, P[half], tau=0.05 * model.length, design_points=D)

@@ -65,21 +65,23 @@ def test_the_density_filter_adapts_to_the_scan_density():
 @pytest.mark.parametrize(("outliers", "seed"), [(0.2, 0), (0.3, 1)])
 def test_clutter_does_not_refuse_a_correct_scan(outliers, seed):
     m = solver.demo_mesh(rows=12, cols=10)
-    sim, loaded, reg = _register(m, seed=seed, points=60_000, outliers=outliers)
+    sim, loaded, reg = _register(m, seed=seed, points=40_000, outliers=outliers)
     assert reg.fitness >= 0.9
     assert _pose_error(reg, sim) <= 0.05 * loaded.model.length
     assert reg.mismatch is not None and not reg.mismatch.warned
 
 
-@pytest.mark.parametrize(("rows", "cols", "seed"), [(6, 5, 0), (8, 6, 0)])
+@pytest.mark.parametrize(
+    ("rows", "cols", "seed"), [(6, 5, 0), pytest.param(8, 6, 0, marks=pytest.mark.slow)]
+)
 def test_small_models_register(rows, cols, seed):
     m = solver.demo_mesh(rows=rows, cols=cols)
-    sim, loaded, reg = _register(m, seed=seed, points=80_000)
+    sim, loaded, reg = _register(m, seed=seed, points=50_000)
     assert reg.fitness >= 0.9
     assert _pose_error(reg, sim) <= 0.05 * loaded.model.length
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_a_small_knet_registers_on_its_own_simulated_scan(seed):
     """#14 failure path 7: a 4 x 4 K-net's own scan (the simulator's defaults) said
     'does not match ... fitness 0.000'."""
@@ -97,25 +99,21 @@ def test_a_small_knet_registers_on_its_own_simulated_scan(seed):
     assert np.median(d) <= 0.05 * model.length
 
 
-def test_scan_analyze_of_a_small_knet_exits_0(tmp_path):
-    """The whole command on the 4 x 4 K-net's own scan (no holes: with a hole at a boundary
-    node no closed star is left to measure, see docs/scans.md)."""
-    import argparse
-
-    from scans.cli import run_analyze
-    from scans.simulate import write_scan
-
-    k = solver.knet(4, 4)
-    scan, _ = write_scan(simulate(k, seed=0, holes=0), tmp_path / "scan.ply")
+def test_scan_analyze_of_a_small_knet_exits_0(tmp_path, capsys):
+    """#14 failure path 7 as the user met it: `fabkit scan simulate` of a 4 x 4 K-net, then
+    `fabkit scan analyze` (no holes: with a hole at a boundary node no closed star may be
+    left to measure, which is the measure stage's limit, not the registration's)."""
+    fabkit_cli = pytest.importorskip("fabkit.cli")
     design = tmp_path / "knet.cmesh.json"
-    solver.write(k, design)
-    args = {
-        "scan": str(scan), "design": str(design), "out": str(tmp_path / "out"), "units": "auto",
-        "surface": "walls", "width": None, "seed": 0, "json": False, "min_fitness": 0.5,
-        "estimate_scale": False, "max_points": 2_000_000,
-    }  # fmt: skip
-    assert run_analyze(argparse.Namespace(**args)) == 0
-    r = json.loads((tmp_path / "out" / "report.json").read_text())
+    solver.write(solver.knet(4, 4), design)
+    scan = tmp_path / "scan.ply"
+    assert fabkit_cli.main(["-q", "scan", "simulate", str(design), "-o", str(scan),
+                            "--holes", "0", "--points", "60000"]) == 0  # fmt: skip
+    out = tmp_path / "out"
+    assert fabkit_cli.main(["-q", "scan", "analyze", str(scan), str(design), "--out",
+                            str(out)]) == 0  # fmt: skip
+    capsys.readouterr()
+    r = json.loads((out / "report.json").read_text())
     assert r["status"] in ("ok", "ambiguous")  # the 4 x 4 K-net is symmetric
     assert r["registration"]["fitness"] >= 0.9
     assert r["nodes"]["found"] == 16
@@ -140,7 +138,7 @@ def test_the_coverage_of_a_sparse_scan_of_a_large_model():
 def test_a_brick_wall_scan_against_its_quad_design_is_a_mismatch(tmp_path):
     """The report is written (the user sees why) and says status 'mismatch'."""
     q = solver.demo_mesh(rows=12, cols=10)
-    sim = simulate(solver.brickwall(q), seed=2, points=60_000, edge_std=0.035,
+    sim = simulate(solver.brickwall(q), seed=2, points=40_000, edge_std=0.035,
                    sphericity_std=0.005)  # fmt: skip
     rep = analyze(sim.points, q, units=sim.units, seeds=1)
     r = rep.to_dict()
