@@ -15,7 +15,10 @@ the given clutter fraction. Printed, in seconds:
 * **peer filter**: Open3D's statistical outlier removal (20 neighbours, 2 sigma:
   the filter used before) on the same points;
 * **peer registration**: plain Open3D on the peer's kept points: FPFH + RANSAC
-  (one seed) on voxel l/4 clouds, then point-to-plane ICP (L2 loss) at 0.05 l.
+  (one seed) on voxel l/4 clouds, then point-to-plane ICP (L2 loss) at 0.05 l;
+* **before** (``--before REV``, e.g. ``ba86964``): the registration of that git
+  revision (its ``scans/register.py``, loaded from git) on the statistical
+  filter's kept points, the pipeline before issue #17.
 
 Pose error: the mean distance of the as-built nodes carried by the simulator's
 motion and back by the method's pose, relative to l (0 is a perfect pose).
@@ -82,7 +85,50 @@ def _peer(P: np.ndarray, loaded: Any, sim: Any) -> dict[str, float]:
     }
 
 
-def run(rows: int, cols: int, points: int, outliers: float, seed: int) -> dict[str, Any]:
+def _before(rev: str, P: np.ndarray, loaded: Any, sim: Any, seed: int) -> dict[str, float]:
+    """The statistical filter and ``register`` of git revision ``rev`` on the same points."""
+    import importlib.util
+    import subprocess
+    import tempfile
+
+    from scans.model import lattice_vectors
+    from scans.register import _cloud
+
+    src = subprocess.run(
+        ["git", "show", f"{rev}:scans/register.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parent,
+    ).stdout
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "register_before.py"
+        f.write_text(src)
+        spec = importlib.util.spec_from_file_location("register_before", f)
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    model = loaded.model
+    t0 = time.perf_counter()
+    _, ind = _cloud(P).remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+    kept = P[np.asarray(ind, dtype=np.int64)]
+    t1 = time.perf_counter()
+    reg = mod.register(kept, loaded.wall_points, loaded.wall_normals, length=model.length,
+                       seed=seed, seeds=3, give_up=0.2,
+                       lattice_vectors=lattice_vectors(model.mesh))  # fmt: skip
+    t2 = time.perf_counter()
+    return {
+        "filter_s": t1 - t0,
+        "register_s": t2 - t1,
+        "fitness": float(reg.fitness),
+        "coverage": float(reg.coverage),
+        "pose_error_rel": _pose_error(reg.transform, sim, model.length),
+    }
+
+
+def run(
+    rows: int, cols: int, points: int, outliers: float, seed: int, before: str | None = None
+) -> dict[str, Any]:
     import open3d as o3d
 
     from scans import stages
@@ -120,7 +166,13 @@ def run(rows: int, cols: int, points: int, outliers: float, seed: int) -> dict[s
         "pose_error_rel": _pose_error(T, sim, loaded.model.length),
     }
     peer = _peer(P, loaded, sim)
+    out: dict[str, Any] = {}
+    if before:
+        b = _before(before, P, loaded, sim, seed)
+        out = {"before": b, "ratio_before": (ours["load_s"] + ours["register_s"])
+               / (b["filter_s"] + b["register_s"])}  # fmt: skip
     return {
+        **out,
         "model": f"{rows}x{cols}",
         "nodes": mesh.n_vertices,
         "points": len(P),
@@ -141,8 +193,9 @@ def main() -> None:
     ap.add_argument("--outliers", type=float, default=0.01)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--before", default=None, help="git revision to compare with (ba86964)")
     a = ap.parse_args()
-    r = run(a.rows, a.cols, a.points, a.outliers, a.seed)
+    r = run(a.rows, a.cols, a.points, a.outliers, a.seed, a.before)
     f, p = r["fabkit"], r["peer"]
     print(f"{r['model']} ({r['nodes']} nodes), {r['points']} points, clutter {a.outliers:.0%}")
     print(
@@ -160,6 +213,14 @@ def main() -> None:
         f"  ratio fabkit/peer: filter {r['ratio_filter']:.2f}, "
         f"filter+registration {r['ratio_register']:.2f}"
     )
+    if "before" in r:
+        b = r["before"]
+        print(
+            f"  before ({a.before}): statistical filter {b['filter_s']:.2f} s, register "
+            f"{b['register_s']:.1f} s; fitness {b['fitness']:.3f}, coverage "
+            f"{b['coverage']:.3f}, pose error {b['pose_error_rel']:.4f} l; ratio "
+            f"fabkit/before {r['ratio_before']:.2f}"
+        )
     if a.json:
         Path(a.json).write_text(json.dumps(r, indent=1) + "\n")
 
