@@ -62,9 +62,12 @@ def test_the_density_filter_adapts_to_the_scan_density():
     assert sizes[0] / sizes[1] == pytest.approx(2.0, rel=0.15)
 
 
-@pytest.mark.parametrize(("outliers", "seed"), [(0.2, 0), (0.3, 1)])
-def test_clutter_does_not_refuse_a_correct_scan(outliers, seed):
+@pytest.mark.parametrize(("outliers", "kind", "seed"), [(0.2, "quad", 0), (0.3, "hex", 1)])
+def test_clutter_does_not_refuse_a_correct_scan(outliers, kind, seed):
+    """Registered, on the true pose, and not taken for another design (quad and brick wall)."""
     m = solver.demo_mesh(rows=12, cols=10)
+    if kind == "hex":
+        m = solver.brickwall(m)
     sim, loaded, reg = _register(m, seed=seed, points=40_000, outliers=outliers)
     assert reg.fitness >= 0.9
     assert _pose_error(reg, sim) <= 0.05 * loaded.model.length
