@@ -107,6 +107,7 @@ def _before(rev: str, P: np.ndarray, loaded: Any, sim: Any, seed: int) -> dict[s
         spec = importlib.util.spec_from_file_location("register_before", f)
         assert spec is not None and spec.loader is not None
         mod = importlib.util.module_from_spec(spec)
+        sys.modules["register_before"] = mod  # dataclasses look their module up
         spec.loader.exec_module(mod)
     model = loaded.model
     t0 = time.perf_counter()
