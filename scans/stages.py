@@ -31,6 +31,7 @@ from solver.geometry import procrustes
 from .errors import RegistrationError, ScanError
 from .heights import refine_heights
 from .load import MAX_POINTS, PointData, load_points
+from .mismatch import mismatch
 from .model import (
     StripModel,
     Surface,
@@ -40,6 +41,7 @@ from .model import (
     strip_model,
 )
 from .nodes import NodeFit, recover_nodes
+from .outliers import DensityFilter, density_filter
 from .register import Registration
 from .register import register as register_points
 from .units import UnitsChoice, choose_units, robust_size
@@ -63,11 +65,12 @@ class LoadedScan:
     total : points in the file (before any subsampling on load).
     units : the scan's unit and how it was chosen.
     points : (k, 3) float64 every loaded point, mm (the node fits trim their own outliers).
-    kept : (j, 3) float64 the points left by the statistical outlier removal, mm
-        (registration and distances).
+    kept : (j, 3) float64 the points left by the density filter, mm (registration,
+        mismatch and distances; :mod:`scans.outliers`).
     colors : (j, 3) float64 in [0, 1] of the kept points, or None.
     wall_points, wall_normals : (p, 3) float64 the design's walls sampled every l/25
         and their unit normals (the registration's target).
+    outlier_filter : the density filter's sizes (mm) that gave ``kept``, or None.
     """
 
     model: StripModel
@@ -80,6 +83,7 @@ class LoadedScan:
     colors: FloatArray | None = field(repr=False)
     wall_points: FloatArray = field(repr=False)
     wall_normals: FloatArray = field(repr=False)
+    outlier_filter: DensityFilter | None = None
 
     def as_built_metadata(self) -> dict[str, Any]:
         """``metadata`` of the as-built mesh (``as_built.cmesh.json``)."""
@@ -170,18 +174,13 @@ def set_threads(threads: int | None) -> None:
         o3d.utility.set_max_threads(int(threads))
 
 
-def _outlier_free(P: FloatArray, name: str) -> IntArray:
-    """Indices of the points kept by statistical outlier removal (20 neighbours, 2 sigma)."""
-    import open3d
-
-    o3d: Any = open3d  # the bundled stubs are incomplete
-
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
-    _, ind = pc.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
-    kept = np.asarray(ind, dtype=np.int64)
-    if len(kept) < MIN_POINTS:
-        raise ScanError(f"{name}: only {len(kept)} points are left after outlier removal")
-    return kept
+def _outlier_free(P: FloatArray, name: str, seed: int = 0) -> DensityFilter:
+    """The density filter of ``P`` (:func:`scans.outliers.density_filter`: voxel blocks
+    sized from the scan's own point spacing); ScanError when too few points are left."""
+    filt = density_filter(P, seed=seed)
+    if len(filt.kept) < MIN_POINTS:
+        raise ScanError(f"{name}: only {len(filt.kept)} points are left after outlier removal")
+    return filt
 
 
 def load(
@@ -213,11 +212,12 @@ def load(
     )
     uc = choose_units(data.points, robust_size(D), units)
     P = data.points * uc.to_mm
-    # outlier removal thins the band edges that give the node heights: it is used for
-    # registration and distances only; node fits trim their own outliers
-    ind = _outlier_free(P, scan_name)
+    # the density filter is for registration, mismatch and distances; the node fits take
+    # every point and trim their own outliers
+    filt = _outlier_free(P, scan_name, seed)
+    ind = filt.kept
     colors = data.colors[ind] if data.colors is not None else None
-    return LoadedScan(model, scan_name, data.format, data.total, uc, P, P[ind], colors, D, Dn)
+    return LoadedScan(model, scan_name, data.format, data.total, uc, P, P[ind], colors, D, Dn, filt)
 
 
 def register(
@@ -238,6 +238,9 @@ def register(
     Raises
     ------
     RegistrationError : the fitness is below ``min_fitness`` (no deviations are made up).
+
+    A registered scan also gets its two-way comparison with the design
+    (:func:`scans.mismatch.mismatch` on the kept points): ``reg.mismatch``.
     """
     check_fitness(min_fitness)
     set_threads(threads)
@@ -263,7 +266,10 @@ def register(
                 "coverage": reg.coverage,
             },
         )
-    return reg
+    T = reg.transform
+    registered = loaded.kept @ T[:3, :3].T + T[:3, 3]
+    mm = mismatch(model, registered, tau=reg.tau, design_points=loaded.wall_points, seed=seed)
+    return replace(reg, mismatch=mm)
 
 
 def _apply(T: FloatArray, P: FloatArray) -> FloatArray:
