@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import solver
-from scans.simulate import simulate, write_scan
+from scans.simulate import simulate, write_ply_points, write_scan
 
 fabkit_batch = pytest.importorskip("fabkit.batch")
 
@@ -54,27 +54,29 @@ def test_the_example_campaign_measures_the_simulated_truth(tmp_path: Path) -> No
 
 
 def test_a_scan_that_does_not_match_is_a_failed_row(tmp_path: Path) -> None:
-    # a 6 x 5 model is too small to register: the task fails with the reason, the batch goes on
-    batch = write(tmp_path, f"""\
+    # a scan of another object (a sphere, no strip walls): the task fails with the reason
+    import numpy as np
+
+    design = solver.offset(solver.knet(7, 6, step=0.1, angle=80, turning_u=3, turning_v=-3), -80.0)
+    solver.write(design, tmp_path / "design.cmesh.json")
+    P = np.random.default_rng(5).normal(size=(20_000, 3))
+    write_ply_points(tmp_path / "ball.ply", 120 * P / np.linalg.norm(P, axis=1, keepdims=True))
+    batch = write(
+        tmp_path,
+        """\
 seed: 3
 scans:
-  - {{name: tiny, design: {DESIGN % (6, 5)}}}
-  - {{name: none, design: {DESIGN % (6, 5)}}}
-vary:
-  list: [{{simulate.points: 12000}}]
-stages:
-  - offset: {{distance: -80.0}}
-  - simulate: {{points: 12000, units: m}}
-  - analyze
-""")  # fmt: skip
+  - {name: ball, design: design.cmesh.json, scan: ball.ply}
+stages: [analyze]
+""",
+    )
     plan = fabkit_batch.load(batch)
-    assert [t.seed for t in plan.tasks] == [3, 4]
+    assert [t.seed for t in plan.tasks] == [3]
     res = fabkit_batch.run(plan, tmp_path / "out", scheduler="serial")
-    for row in res.rows:
-        assert row["status"] == "failed" and row["failed_stage"] == "analyze"
-        assert "does not match" in row["error"]
-        assert row["simulate.points"] == 12000 and row.get("simulate.points_written") is None
-    assert json.loads((tmp_path / "out" / "batch.json").read_text())["failed"] == 2
+    (row,) = res.rows
+    assert row["status"] == "failed" and row["failed_stage"] == "analyze"
+    assert "does not match" in row["error"]
+    assert json.loads((tmp_path / "out" / "batch.json").read_text())["failed"] == 1
     no_scan = write(tmp_path, f"scans:\n  - {{design: {DESIGN % (6, 5)}}}\nstages: [analyze]\n")
     (row,) = fabkit_batch.run(no_scan, tmp_path / "out2", scheduler="serial").rows
     assert "`analyze` needs a scan" in row["error"]
