@@ -41,6 +41,7 @@ from .stages import (
     register,
     set_threads,
 )
+from .uncertainty import MAX_SIGMA_REL, check_max_sigma
 
 __all__ = [
     "REPORT_FORMAT",
@@ -78,6 +79,7 @@ def analyze(
     radius: float = 0.3,
     threads: int | None = 1,
     joint_heights: bool = True,
+    max_sigma_rel: float = MAX_SIGMA_REL,
 ) -> ScanReport:
     """Analyse a scan of a built model against its design (§6.2).
 
@@ -92,13 +94,17 @@ def analyze(
     seed : seeds subsampling and RANSAC (the result is deterministic for a seed).
     max_points : at most about this many scan points are kept in memory.
     min_fitness : registration fitness below this is a failure.
-    min_confidence : nodes fitted with a lower confidence are reported missing.
+    min_confidence : nodes whose fit quality (walls seen, points per wall, strip
+        width, agreement of the walls) is lower are reported missing.
     estimate_scale : estimate a residual scale after ICP.
     seeds : number of RANSAC runs.
     radius : scan points within ``radius * l`` of a hinge are used for it.
     threads : Open3D threads (1 makes RANSAC reproducible; None leaves Open3D's default).
     joint_heights : refine the node heights jointly from the whole walls
         (:func:`scans.heights.refine_heights`; ``surface="walls"`` only).
+    max_sigma_rel : found nodes whose largest standard deviation (from the fits'
+        covariance, :mod:`scans.uncertainty`) exceeds this times l are reported
+        ``uncertain`` and left out of the statistics (default 0.003).
 
     Raises
     ------
@@ -109,6 +115,7 @@ def analyze(
     # the options are checked before anything is read
     check_surface(surface)
     check_fitness(min_fitness)
+    check_max_sigma(max_sigma_rel)
     set_threads(threads)
     loaded = load(
         scan, design, units=units, surface=surface, width=width, max_points=max_points, seed=seed
@@ -122,9 +129,18 @@ def analyze(
         threads=threads,
     )
     nodes = recover(
-        loaded, reg, radius=radius, min_confidence=min_confidence, joint_heights=joint_heights
+        loaded,
+        reg,
+        radius=radius,
+        min_confidence=min_confidence,
+        joint_heights=joint_heights,
+        max_sigma_rel=max_sigma_rel,
     )
     measured = measure(
-        loaded.model, nodes.fit, points=nodes.points, metadata=loaded.as_built_metadata()
+        loaded.model,
+        nodes.fit,
+        points=nodes.points,
+        metadata=loaded.as_built_metadata(),
+        seed=seed,
     )
     return report(loaded, reg, nodes, measured, seed=seed)

@@ -188,6 +188,10 @@ class AsBuiltMetrics:
     design_lengths, lengths : (e,) float64 edge lengths of ``design_ref`` and of the
         as-built nodes (NaN when an end is missing), mm; ``measured`` (e,) bool.
     distances : (k,) float64 signed scan-to-design distances, mm (empty without a scan).
+    edge_length : the report's ``edge_length``: ``mean``, ``std``, ``std_rel``,
+        ``max_dev_rel``, ``min``, ``max`` over the ``measured`` edges (the definitions
+        of ``fabkit check``), and with node covariances ``std_rel`` noise-corrected,
+        ``std_rel_raw``, ``std_rel_ci95``, ``noise_rel`` (:func:`spread_sections`).
     """
 
     positions: FloatArray
@@ -205,11 +209,67 @@ class AsBuiltMetrics:
     lengths: FloatArray
     measured: NDArray[np.bool_]
     distances: FloatArray = field(repr=False)
+    edge_length: dict[str, Any] = field(default_factory=dict)
 
     @property
     def edge_dev_rel(self) -> FloatArray:
         """(e,) float64 (l_built - l_design) / l_design (NaN where not measured)."""
         return np.asarray((self.lengths - self.design_lengths) / self.design_lengths)
+
+
+def edge_statistics(L: FloatArray) -> dict[str, Any]:
+    """``mean``, ``std``, ``std_rel``, ``max_dev_rel``, ``min``, ``max`` of edge lengths ``L``
+    (the definitions of ``solver.check``)."""
+    mean = float(np.mean(L))
+    std = float(np.std(L))
+    return {
+        "mean": mean,
+        "std": std,
+        "std_rel": std / mean,
+        "max_dev_rel": float(np.max(np.abs(L - mean)) / mean),
+        "min": float(np.min(L)),
+        "max": float(np.max(L)),
+    }
+
+
+def spread_sections(
+    design: CMesh,
+    built: FloatArray,
+    dirs: FloatArray,
+    cov: FloatArray | None,
+    edges: NDArray[np.bool_],
+    stars: IntArray,
+    sph_rel: FloatArray,
+    *,
+    seed: int = 0,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``edge_length`` and the noise keys of ``sphericity`` (:mod:`scans.uncertainty`).
+
+    ``std_rel`` is the noise-corrected spread when node covariances ``cov`` are
+    given (``std_rel_raw`` the raw one, ``noise_rel`` the propagated noise,
+    ``std_rel_ci95`` a bootstrap interval over nodes); without them ``std_rel``
+    is the raw spread and the other keys are null.
+    """
+    from .uncertainty import edge_noise_variance, noise_corrected, star_noise_variance
+
+    E = design.edges[edges]
+    L = edge_lengths(built, E)
+    el = edge_statistics(L)
+    lbar = el["mean"]
+    sph: dict[str, Any] = {}
+    if cov is None:
+        none = {"std_rel_raw": el["std_rel"], "std_rel_ci95": None, "noise_rel": None}
+        el.update(none)
+        sph = {"std_rel_raw": float(np.std(sph_rel)), "std_rel_ci95": None, "noise_rel": None}
+        return el, sph
+    n = design.n_vertices
+    ev = edge_noise_variance(built, cov, E)
+    ec = noise_corrected(L, ev, E, n, lbar, seed=seed)
+    el.update(ec.to_dict())
+    sv = star_noise_variance(built, cov, design.stars, stars, dirs[stars])
+    sc = noise_corrected(sph_rel * lbar, sv, stars[:, None], n, lbar, seed=seed + 1)
+    sph = sc.to_dict()
+    return el, sph
 
 
 def measure(
@@ -218,6 +278,7 @@ def measure(
     *,
     points: FloatArray | None = None,
     metadata: dict[str, Any] | None = None,
+    seed: int = 0,
 ) -> AsBuiltMetrics:
     """Stage 4: metrics of the as-built mesh and its deviations from the design (§6.2).
 
@@ -225,22 +286,39 @@ def measure(
     ----------
     model : the design's strip model.
     fit : recovered nodes in the design frame (central nodes; NaN rows when missing).
-        Any measurement that yields them (a scan, photos) can be measured here.
+        Any measurement that yields them (a scan, photos) can be measured here. Only
+        the certain nodes (found, not ``uncertain``) enter the statistics; with
+        covariances the spreads are corrected for the measurement noise.
     points : (k, 3) float64 the measured points in the design frame, mm: their
         signed distances to the strip model are measured too.
     metadata : ``metadata`` of the as-built mesh.
+    seed : seeds the bootstrap intervals.
     """
     mesh, N, delta = model.mesh, model.normals, model.delta
     found, dirs = fit.found, fit.directions
+    use = fit.certain
     # the as-built mesh: central nodes (walls) or top nodes (top, as the paper measured)
     built = fit.positions if model.surface == "walls" else fit.positions + delta * dirs
     as_built = found_submesh(
-        mesh, np.nan_to_num(built), np.where(found[:, None], dirs, N), found, metadata=metadata
+        mesh, np.nan_to_num(built), np.where(found[:, None], dirs, N), use, metadata=metadata
     )
     metrics = solver.check(as_built)
+    E = mesh.edges
+    # the statistics use every edge between two certain nodes (edges.measured counts them)
+    ef: NDArray[np.bool_] = np.asarray(use[E].all(axis=1), dtype=bool)
+    if not ef.any():
+        raise MeshError("no edge of the design has both its nodes found with certainty")
+    lbar = float(np.mean(edge_lengths(np.nan_to_num(built), E[ef])))
     # every star whose nodes were all found, not only those left closed in the as-built
     # mesh: a missing node drops whole faces, and with them stars it is not part of
-    _, sph_rel, sph_summary = star_sphericity(mesh, built, dirs, found, metrics.edge_length.mean)
+    stars, sph_rel, sph_summary = star_sphericity(mesh, built, dirs, use, lbar)
+    edge_section, sph_noise = spread_sections(
+        mesh, np.nan_to_num(built), np.nan_to_num(dirs), fit.covariance, ef, stars, sph_rel,
+        seed=seed,
+    )  # fmt: skip
+    sph_summary = {**sph_summary, **sph_noise}
+    if sph_noise.get("noise_rel") is not None:
+        sph_summary["std_rel"] = sph_noise["std_rel"]
     design_ref = mesh if model.surface == "walls" else solver.offset(mesh.with_normals(N), delta)
     design_metrics = solver.check(design_ref)
     dist = (
@@ -248,8 +326,6 @@ def measure(
     )
     ref = design_ref.vertices
     disp = built - ref
-    E = mesh.edges
-    ef: NDArray[np.bool_] = np.asarray(found[E].all(axis=1), dtype=bool)
     Lb = np.full(len(E), np.nan)
     Lb[ef] = edge_lengths(np.nan_to_num(built), E[ef])
     return AsBuiltMetrics(
@@ -268,4 +344,5 @@ def measure(
         lengths=Lb,
         measured=ef,
         distances=dist,
+        edge_length=edge_section,
     )

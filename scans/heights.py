@@ -157,6 +157,62 @@ def wall_bands(
     return WallBands(ei, s, tau, z, alpha, beta, sig)
 
 
+def _newton_system(
+    bands: WallBands,
+    a: IntArray,
+    b: IntArray,
+    free: NDArray[np.bool_],
+    d1: FloatArray,
+    d2: FloatArray,
+) -> tuple[FloatArray, Any]:
+    """Gradient and (clipped, positive semi-definite) Hessian of the heights' NLL.
+
+    ``d1, d2`` are the per-point first and second derivatives of the band NLL in
+    the band coordinate; fixed nodes get a zero gradient and a unit pivot.
+    """
+    import scipy.sparse as sp
+
+    n = len(free)
+    m = len(a)
+    ia, ib = a[bands.wall], b[bands.wall]
+    fa, fb = free[a], free[b]
+    d2 = np.maximum(d2, 0.0)
+    al, be, w = bands.alpha, bands.beta, bands.wall
+    g = -(np.bincount(ia, d1 * al, n) + np.bincount(ib, d1 * be, n))
+    g[~free] = 0.0
+    Haa = np.bincount(w, d2 * al**2, m) * fa
+    Hbb = np.bincount(w, d2 * be**2, m) * fb
+    Hab = np.bincount(w, d2 * al * be, m) * (fa & fb)
+    diag = np.asarray(np.bincount(a, Haa, n) + np.bincount(b, Hbb, n), dtype=np.float64)
+    # a whisper of damping; nodes without information (fixed ones) get a unit pivot
+    diag += 1e-6 * float(diag.max(initial=0.0)) + (diag <= 0)
+    rows = np.concatenate([np.arange(n), a, b])
+    cols = np.concatenate([np.arange(n), b, a])
+    H = sp.csc_matrix((np.concatenate([diag, Hab, Hab]), (rows, cols)), shape=(n, n))
+    return np.asarray(g, dtype=np.float64), H
+
+
+def inverse_diagonal(H: Any, block: int = 512) -> FloatArray:
+    """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n).
+
+    One sparse LU factorisation, then solves for blocks of unit vectors
+    (memory ``n * block``); the heights' Hessian is banded by the mesh, so this
+    is fast for thousands of nodes.
+    """
+    from scipy.sparse.linalg import splu
+
+    n = H.shape[0]
+    lu = splu(H.tocsc())
+    out = np.empty(n)
+    for start in range(0, n, block):
+        stop = min(n, start + block)
+        rhs = np.zeros((n, stop - start))
+        rhs[np.arange(start, stop), np.arange(stop - start)] = 1.0
+        sol = lu.solve(rhs)
+        out[start:stop] = sol[np.arange(start, stop), np.arange(stop - start)]
+    return out
+
+
 def solve_heights(
     bands: WallBands,
     a: IntArray,
@@ -167,7 +223,7 @@ def solve_heights(
     eps: float = 0.01,
     iters: int = 10,
     xtol: float = 1e-6,
-) -> FloatArray:
+) -> tuple[FloatArray, FloatArray]:
     """Maximum-likelihood height changes of the ``free`` nodes from the wall bands.
 
     Newton's method with a backtracking line search on the sum over points of
@@ -175,16 +231,18 @@ def solve_heights(
     uniform on ``[-δ, δ]`` blurred by each point's noise, with ``eps`` uniform
     clutter (log-concave apart from the clutter, whose curvature is clipped).
     ``a, b`` (m,) are the end nodes of the walls; fixed nodes keep Δ = 0.
-    Returns Δ ``(n,)``, mm.
+
+    Returns
+    -------
+    x : (n,) float64 Δ, mm.
+    var : (n,) float64 each height's variance, mm²: the diagonal of the inverse
+        Hessian (observed information) at the optimum (NaN for fixed nodes).
     """
-    import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
 
     n = len(free)
-    m = len(a)
     ia, ib = a[bands.wall], b[bands.wall]
     span = 3.0 * delta
-    fa, fb = free[a], free[b]
     x = np.zeros(n)
 
     def evaluate(xv: FloatArray) -> tuple[float, FloatArray, FloatArray]:
@@ -194,19 +252,7 @@ def solve_heights(
 
     cur, d1, d2 = evaluate(x)
     for _ in range(iters):
-        d2 = np.maximum(d2, 0.0)
-        al, be, w = bands.alpha, bands.beta, bands.wall
-        g = -(np.bincount(ia, d1 * al, n) + np.bincount(ib, d1 * be, n))
-        g[~free] = 0.0
-        Haa = np.bincount(w, d2 * al**2, m) * fa
-        Hbb = np.bincount(w, d2 * be**2, m) * fb
-        Hab = np.bincount(w, d2 * al * be, m) * (fa & fb)
-        diag = np.asarray(np.bincount(a, Haa, n) + np.bincount(b, Hbb, n), dtype=np.float64)
-        # a whisper of damping; nodes without information (fixed ones) get a unit pivot
-        diag += 1e-6 * float(diag.max(initial=0.0)) + (diag <= 0)
-        rows = np.concatenate([np.arange(n), a, b])
-        cols = np.concatenate([np.arange(n), b, a])
-        H = sp.csc_matrix((np.concatenate([diag, Hab, Hab]), (rows, cols)), shape=(n, n))
+        g, H = _newton_system(bands, a, b, free, d1, d2)
         step = np.asarray(spsolve(H, g), dtype=np.float64)
         step[~free] = 0.0
         lam = 1.0
@@ -222,7 +268,9 @@ def solve_heights(
         cur, d1, d2 = new, nd1, nd2
         if lam * float(np.max(np.abs(step), initial=0.0)) < xtol or improved < 1e-12 * abs(cur):
             break
-    return x
+    _, H = _newton_system(bands, a, b, free, d1, d2)
+    var = np.where(free, inverse_diagonal(H), np.nan)
+    return x, var
 
 
 def refine_heights(
@@ -240,7 +288,7 @@ def refine_heights(
     rounds: int = 2,
     min_walls: int = 2,
     max_missing: int = 0,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Joint maximum-likelihood node heights from the whole length of every wall (§2.1).
 
     Between found nodes v and w the wall is the ruled strip
@@ -272,6 +320,8 @@ def refine_heights(
     -------
     positions : (n, 3) float64 refined nodes (unchanged where not refined).
     dh : (n,) float64 height change along the hinge, mm (0 where not refined).
+    var : (n,) float64 variance of each refined height, mm² (:func:`solve_heights`;
+        NaN where not refined).
     """
     from scipy.spatial import cKDTree
 
@@ -284,8 +334,9 @@ def refine_heights(
     free = found & (n_used >= n_walls - max_missing) & (n_used >= min_walls)
     out = np.asarray(positions, dtype=np.float64).copy()
     dh = np.zeros(n)
+    var = np.full(n, np.nan)
     if not free.any():
-        return out, dh
+        return out, dh, var
     if tree is None:
         tree = cKDTree(points)
     a, b = Eu[:, 0], Eu[:, 1]
@@ -294,7 +345,7 @@ def refine_heights(
             points, tree, out[a], out[b], directions[a], directions[b],
             delta=delta, gap=r_in * length, plane_tol=plane_tol * length, floor=1e-4 * length,
         )  # fmt: skip
-        x = solve_heights(bands, a, b, free, delta=delta)
+        x, var = solve_heights(bands, a, b, free, delta=delta)
         out[free] += x[free, None] * directions[free]
         dh += x
-    return out, dh
+    return out, dh, var

@@ -29,6 +29,7 @@ The heights are then refined jointly from the whole walls (``walls`` only):
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -62,6 +63,12 @@ class NodeFit:
     residual : (n,) float64, robust rms distance of the points to their wall planes, mm.
     extent : (n,) float64, measured strip width at the node over the design width.
     reason : list of str, why a node is missing ("" when found).
+    covariance : (n, 3, 3) float64, the node position's covariance from the fits, mm²
+        (NaN when missing; None when the measurement gives none):
+        :func:`scans.uncertainty.node_sigmas` splits it along the walls, across, along
+        the hinge. ``confidence`` is derived from it (:func:`scans.uncertainty.confidence`).
+    uncertain : (n,) bool, found nodes whose uncertainty exceeds the threshold: reported,
+        but left out of the statistics (None: no node is uncertain).
     """
 
     positions: FloatArray
@@ -73,6 +80,15 @@ class NodeFit:
     residual: FloatArray
     extent: FloatArray
     reason: list[str]
+    covariance: FloatArray | None = None
+    uncertain: NDArray[np.bool_] | None = None
+
+    @property
+    def certain(self) -> NDArray[np.bool_]:
+        """(n,) bool found nodes that are not ``uncertain`` (the ones the statistics use)."""
+        if self.uncertain is None:
+            return self.found
+        return np.asarray(self.found & ~self.uncertain, dtype=bool)
 
 
 def _incident(mesh: CMesh) -> list[IntArray]:
@@ -115,7 +131,8 @@ def _hinge_plane(
     d0: FloatArray,
     u_dir: FloatArray,
     twist: tuple[FloatArray, FloatArray] | None = None,
-) -> tuple[FloatArray, float]:
+    floor: float = 0.0,
+) -> tuple[FloatArray, float, float]:
     """The wall's tangent plane at the guessed hinge, from a bilinear (twisted) fit.
 
     A strip wall is a twisted quad, so its best-fit plane is turned about the
@@ -125,6 +142,12 @@ def _hinge_plane(
     ``twist = (w - v, n(w))`` (current guesses for the wall's other end) fixes
     the twist rate ``k = <n(w) - n(v), z> / <w - v, u>`` (Def. 2.1) instead of
     fitting it, which avoids extrapolating c to the hinge with a free slope.
+
+    Returns the unit normal, the offset and the variance of the offset at the
+    guessed hinge point (mm²): ``σ² [(AᵀA)⁻¹]₀₀`` of the linear fit, σ the robust
+    rms of its residuals (at least ``floor``). The points the wall actually has
+    set it: few points, or points only far from the hinge or only on one side
+    of it, make the extrapolation to the hinge uncertain.
     """
     et = d0 - (d0 @ m) * m
     et /= np.linalg.norm(et)
@@ -137,26 +160,29 @@ def _hinge_plane(
         wv, nw = twist
         k = float((nw - d0) @ m) / max(float(wv @ eu), 1e-9)
         A = np.column_stack([np.ones_like(u), u, t])
-        (a, b, c), *_ = np.linalg.lstsq(A, z - k * u * t, rcond=None)
+        rhs = z - k * u * t
     else:
         A = np.column_stack([np.ones_like(u), u, t, u * t])
-        (a, b, c, _k), *_ = np.linalg.lstsq(A, z, rcond=None)
+        rhs = z
+    p, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    a, b, c = p[0], p[1], p[2]
     n = m - b * eu - c * et
     n /= np.linalg.norm(n)
-    return n, float(n @ (c0 + a * m))
+    sig = max(1.4826 * float(np.median(np.abs(rhs - A @ p))), floor)
+    AtA = A.T @ A
+    try:
+        var = sig**2 * float(np.linalg.inv(AtA)[0, 0])
+    except np.linalg.LinAlgError:
+        var = np.inf
+    if not np.isfinite(var) or var < 0:
+        var = np.inf
+    return n, float(n @ (c0 + a * m)), var
 
 
-def band_centre(h: FloatArray, delta: float, sigma: float, surface: Surface) -> float:
-    """Maximum-likelihood centre c of a strip band seen across the hinge.
-
-    ``walls``: the heights ``h`` are uniform on ``[c - δ, c + δ]`` blurred by
-    Gaussian noise ``sigma`` (known from the wall-plane residuals), plus 1 %
-    uniform clutter. Holes that cut the band in places do not bias it: points
-    are only required to lie inside the band, and the edges seen anywhere
-    pin it. ``top``: only the upper edge ``c + δ`` is sharp; the band is taken
-    to reach down to the lowest point.
-    """
-    from scipy.optimize import minimize_scalar
+def _band_objective(
+    h: FloatArray, delta: float, sigma: float, surface: Surface
+) -> tuple[Callable[[float], float], float]:
+    """The negative log-likelihood of a band centre c (:func:`band_centre`) and a start."""
     from scipy.special import log_ndtr, ndtr
 
     s = max(sigma, 1e-6 * delta)
@@ -184,13 +210,45 @@ def band_centre(h: FloatArray, delta: float, sigma: float, surface: Surface) -> 
             p = np.exp(lp)
             return float(-np.sum(np.log((1 - eps) * p + eps / span)))
 
+    return nll, c0
+
+
+def band_centre(h: FloatArray, delta: float, sigma: float, surface: Surface) -> float:
+    """Maximum-likelihood centre c of a strip band seen across the hinge.
+
+    ``walls``: the heights ``h`` are uniform on ``[c - δ, c + δ]`` blurred by
+    Gaussian noise ``sigma`` (known from the wall-plane residuals), plus 1 %
+    uniform clutter. Holes that cut the band in places do not bias it: points
+    are only required to lie inside the band, and the edges seen anywhere
+    pin it. ``top``: only the upper edge ``c + δ`` is sharp; the band is taken
+    to reach down to the lowest point.
+    """
+    return band_centre_variance(h, delta, sigma, surface)[0]
+
+
+def band_centre_variance(
+    h: FloatArray, delta: float, sigma: float, surface: Surface
+) -> tuple[float, float]:
+    """:func:`band_centre` and its variance (mm²), the inverse of the observed information.
+
+    The information is the second derivative of the negative log-likelihood at
+    the optimum (central differences over ``σ / 2``): the band's edges pin the
+    centre, so it grows with the points near the edges and falls with the noise.
+    """
+    from scipy.optimize import minimize_scalar
+
+    nll, c0 = _band_objective(h, delta, sigma, surface)
     res = minimize_scalar(
         nll,
         bounds=(c0 - 0.5 * delta, c0 + 0.5 * delta),
         method="bounded",
         options={"xatol": 1e-5 * delta},
     )
-    return float(res.x)
+    c = float(res.x)
+    step = 0.5 * max(sigma, 1e-3 * delta)
+    info = (nll(c + step) - 2 * float(res.fun) + nll(c - step)) / step**2
+    var = 1.0 / info if info > 0 else delta**2
+    return c, float(min(var, delta**2))
 
 
 @dataclass(frozen=True)
@@ -249,6 +307,7 @@ class _Wall(NamedTuple):
     offset: float
     points: FloatArray
     sigma: float
+    var: float  # variance of the offset at the hinge, mm²
 
 
 class _Node(NamedTuple):
@@ -260,7 +319,8 @@ class _Node(NamedTuple):
     points: int
     residual: float
     extent: float
-    confidence: float
+    confidence: float  # the fit's quality (walls, points, width, agreement)
+    covariance: FloatArray
 
 
 def _assign_walls(
@@ -315,19 +375,23 @@ def _wall_fits(
         if nk @ M[k] < 0:
             nk = -nk
         tw = (ends[0][k] - c0, ends[1][k]) if win.fixed_twist else None
-        nk, ck = _hinge_plane(Xk[keep], nk, c0, d0, U[k], tw)
-        fits.append(_Wall(k, nk, ck, Xk[keep], sig))
+        nk, ck, var = _hinge_plane(Xk[keep], nk, c0, d0, U[k], tw, floor=1e-4 * win.length)
+        fits.append(_Wall(k, nk, ck, Xk[keep], sig, var))
     return fits
 
 
 def _hinge_line(
     fits: list[_Wall], c0: FloatArray, d0: FloatArray, win: _Window
-) -> tuple[FloatArray, FloatArray] | None:
+) -> tuple[FloatArray, FloatArray, FloatArray] | None:
     """The hinge direction and a point on it from the wall planes; None if nearly parallel.
 
     The direction is the eigenvector of ``Σ w_k m_k m_kᵀ`` with the smallest
     eigenvalue; the point the least-squares intersection of the planes, anchored
-    at the middle of the seen band (top: near the top edge).
+    at the middle of the seen band (top: near the top edge). The third value is
+    the point's covariance across the hinge (3, 3), mm²: the offsets' variances
+    propagated through the intersection, ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹``
+    projected off the hinge. Walls that cross at a small angle leave ``M``
+    nearly singular along them, so the point is uncertain there.
     """
     Nk = np.array([f.normal for f in fits])
     w = np.array([len(f.points) for f in fits], dtype=np.float64)
@@ -340,19 +404,25 @@ def _hinge_line(
     mu = 1e-3
     b = (Nk * (w * np.array([f.offset for f in fits]))[:, None]).sum(axis=0)
     c_ref = c0 + win.t_mid * d0
-    x0 = np.linalg.solve(A + mu * np.outer(d, d), b + mu * d * (d @ c_ref))
-    return d, x0
+    Mreg = A + mu * np.outer(d, d)
+    x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
+    var = np.minimum([f.var for f in fits], win.length**2)
+    S = (Nk * (w**2 * var)[:, None]).T @ Nk
+    Minv = np.linalg.inv(Mreg)
+    Pd = np.eye(3) - np.outer(d, d)
+    C = Pd @ Minv @ S @ Minv @ Pd
+    return d, x0, 0.5 * (C + C.T)
 
 
 def _node_height(
     fits: list[_Wall], x0: FloatArray, d: FloatArray, slopes: FloatArray, win: _Window
-) -> tuple[float, float, float]:
+) -> tuple[float, float, float, float]:
     """The node's height on its hinge line from the walls' extent (:func:`band_centre`).
 
     ``slopes`` holds, per incident wall, the vector from the guessed node to the
     guessed other end (the central line sets the band's slope). Returns the
-    height, the measured width over the design width, and the spread of the
-    band centres of the walls.
+    height, the measured width over the design width, the spread of the
+    band centres of the walls and the height's variance (mm²).
     """
     hs, tops, bots = [], [], []
     for f in fits:
@@ -368,7 +438,7 @@ def _node_height(
         tops.append(h[len(h) - j])
         bots.append(h[j - 1])
     sig_n = float(np.median([f.sigma for f in fits]))
-    centre = band_centre(np.concatenate(hs), win.delta, sig_n, win.surface)
+    centre, var = band_centre_variance(np.concatenate(hs), win.delta, sig_n, win.surface)
     T_, B_ = np.array(tops), np.array(bots)
     if win.surface == "walls":
         ext = float((np.max(T_) - np.min(B_)) / (2 * win.delta))
@@ -377,7 +447,7 @@ def _node_height(
     else:
         ext = 1.0
         spread = float(np.std(T_)) if len(T_) > 1 else 0.0
-    return centre, ext, spread
+    return centre, ext, spread, var
 
 
 def _fit_node(
@@ -403,8 +473,8 @@ def _fit_node(
     line = _hinge_line(fits, c0, d0, win)
     if line is None:
         return "the walls at the node are nearly parallel"
-    d, x0 = line
-    centre, ext, spread = _node_height(fits, x0, d, ends[0] - c0, win)
+    d, x0, C_across = line
+    centre, ext, spread, var_h = _node_height(fits, x0, d, ends[0] - c0, win)
     sig = float(np.sqrt(np.mean([f.sigma**2 for f in fits])))
     full_frac = len(fits) / len(U)
     dens = min(1.0, min(len(f.points) for f in fits) / (4.0 * win.min_points))
@@ -418,6 +488,7 @@ def _fit_node(
         sig,
         ext,
         full_frac * dens * max(c_ext, 0.2) * c_spread,
+        C_across + var_h * np.outer(d, d),
     )
 
 
@@ -443,6 +514,7 @@ def _fit_pass(
     npts = np.zeros(n, dtype=np.int64)
     resid = np.full(n, np.nan)
     extent = np.full(n, np.nan)
+    cov = np.full((n, 3, 3), np.nan)
     reason = [""] * n
     for v in progress(range(n), total=n, desc=label):
         edges = inc[v]
@@ -456,6 +528,7 @@ def _fit_pass(
         P_out[v], D_out[v] = node.position, node.direction
         walls[v], npts[v] = node.walls, node.points
         resid[v], extent[v], conf[v] = node.residual, node.extent, node.confidence
+        cov[v] = node.covariance
     found = np.isfinite(P_out).all(axis=1)
     if found.any():
         # walls much rougher than elsewhere (a stray surface, a crossing strip, a
@@ -463,7 +536,7 @@ def _fit_pass(
         med = float(np.median(resid[found]))
         ratio = np.where(found, med / np.maximum(np.nan_to_num(resid, nan=med), 1e-12), 1.0)
         conf = conf * np.clip(ratio, 0.0, 1.0) ** 2
-    return NodeFit(P_out, D_out, found, conf, walls, npts, resid, extent, reason)
+    return NodeFit(P_out, D_out, found, conf, walls, npts, resid, extent, reason, cov)
 
 
 def recover_nodes(

@@ -112,21 +112,24 @@ def registration_section(reg: Registration, transform: FloatArray) -> dict[str, 
 
 
 def nodes_section(recovered: RecoveredNodes, measured: AsBuiltMetrics) -> dict[str, Any]:
-    """``nodes``: found, missing with reasons, confidence and displacements from the design."""
+    """``nodes``: found, missing with reasons, uncertain, confidence and displacements."""
     fit = recovered.fit
     found = fit.found
+    certain = fit.certain
     return {
         "found": int(found.sum()),
         "total": int(len(found)),
         "missing": [{"node": int(v), "reason": fit.reason[v]} for v in np.flatnonzero(~found)],
+        "uncertain": int((found & ~certain).sum()),
+        "max_sigma_rel": recovered.max_sigma_rel,
         "min_confidence": recovered.min_confidence,
         "heights": recovered.heights,
         "confidence": {
             "mean": float(fit.confidence[found].mean()),
             "min": float(fit.confidence[found].min()),
         },
-        "displacement": stats(measured.displacement[found]),
-        "displacement_normal": stats(measured.displacement_normal[found]),
+        "displacement": stats(measured.displacement[certain]),
+        "displacement_normal": stats(measured.displacement_normal[certain]),
     }
 
 
@@ -140,12 +143,18 @@ def _design_metrics(m: solver.Metrics) -> dict[str, Any]:
 
 
 def metrics_sections(measured: AsBuiltMetrics) -> dict[str, Any]:
-    """``edge_length``, ``sphericity``, ``angle``, ``radius``, ``edges`` and ``comparison``."""
+    """``edge_length``, ``sphericity``, ``angle``, ``radius``, ``edges`` and ``comparison``.
+
+    ``edge_length`` and ``sphericity`` are over the edges and stars of certain nodes
+    (``edges.measured`` counts exactly those edges), ``std_rel`` noise-corrected
+    (:func:`scans.asbuilt.spread_sections`); ``angle`` and ``metrics`` are
+    ``solver.check`` of the as-built mesh (its closed faces)."""
     m = measured.metrics
     el, an = m.edge_length, m.angle
     ef = measured.measured
     return {
-        "edge_length": {
+        "edge_length": dict(measured.edge_length)
+        or {
             "mean": el.mean,
             "std": el.std,
             "std_rel": el.std_rel,
@@ -211,9 +220,21 @@ def report_dict(
 
 
 def node_table(fit: NodeFit, measured: AsBuiltMetrics) -> list[dict[str, Any]]:
-    """One row per design node (``nodes.csv``); NaN where a node is missing."""
+    """One row per design node (``nodes.csv``); NaN where a node is missing.
+
+    ``sigma_along``, ``sigma_across``, ``sigma_hinge`` (mm, 1 sigma,
+    :func:`scans.uncertainty.node_sigmas`) and ``uncertain`` (0/1) come from the
+    node's covariance; uncertain nodes are listed but not in the statistics.
+    """
+    from .uncertainty import node_sigmas
+
     ref = measured.design_ref.vertices
     pos = measured.positions
+    if fit.covariance is not None:
+        sig = node_sigmas(fit.covariance, fit.directions)
+    else:
+        sig = np.full((len(fit.found), 3), np.nan)
+    unc = fit.found & ~fit.certain
     rows: list[dict[str, Any]] = []
     for v in range(len(fit.found)):
         ok = bool(fit.found[v])
@@ -234,6 +255,9 @@ def node_table(fit: NodeFit, measured: AsBuiltMetrics) -> list[dict[str, Any]]:
         row["displacement_normal"] = float(measured.displacement_normal[v]) if ok else math.nan
         row["residual"] = float(fit.residual[v])
         row["extent"] = float(fit.extent[v])
+        for i, c in enumerate(("sigma_along", "sigma_across", "sigma_hinge")):
+            row[c] = float(sig[v, i]) if ok else math.nan
+        row["uncertain"] = int(unc[v])
         row["reason"] = fit.reason[v]
         rows.append(row)
     return rows

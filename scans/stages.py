@@ -42,6 +42,13 @@ from .model import (
 from .nodes import NodeFit, recover_nodes
 from .register import Registration
 from .register import register as register_points
+from .uncertainty import (
+    MAX_SIGMA_REL,
+    check_max_sigma,
+    confidence,
+    is_uncertain,
+    max_sigma,
+)
 from .units import UnitsChoice, choose_units, robust_size
 
 FloatArray = NDArray[np.float64]
@@ -99,12 +106,15 @@ class RecoveredNodes:
     Attributes
     ----------
     fit : per-node fits after the rigid best fit onto the design (NaN rows and
-        confidence 0 for missing nodes; ``reason`` says why).
+        confidence 0 for missing nodes; ``reason`` says why), with each found node's
+        covariance, its confidence derived from it and the ``uncertain`` nodes.
     registration : (4, 4) float64 the registration's transform (scan mm to the ICP frame).
-    best_fit : (4, 4) float64 the rigid best fit of the found nodes onto the design nodes.
+    best_fit : (4, 4) float64 the rigid best fit of the certain nodes onto the design nodes.
     points : (j, 3) float64 the kept scan points in the design frame, mm.
     heights : ``"joint"`` (:func:`scans.heights.refine_heights`) or ``"local"``.
-    min_confidence : nodes fitted with a lower confidence were reported missing.
+    min_confidence : nodes whose fit quality was lower were reported missing.
+    max_sigma_rel : found nodes whose largest standard deviation exceeds this times l
+        are ``uncertain``: reported, but left out of the statistics.
     """
 
     fit: NodeFit
@@ -113,6 +123,7 @@ class RecoveredNodes:
     points: FloatArray = field(repr=False)
     heights: str
     min_confidence: float
+    max_sigma_rel: float = MAX_SIGMA_REL
 
     @property
     def transform(self) -> FloatArray:
@@ -270,16 +281,32 @@ def _apply(T: FloatArray, P: FloatArray) -> FloatArray:
     return np.asarray(P @ T[:3, :3].T + T[:3, 3], dtype=np.float64)
 
 
+def _with_height_variance(cov: FloatArray, d: FloatArray, var: FloatArray) -> FloatArray:
+    """``cov`` with its variance along each hinge ``d`` replaced by ``var`` where finite."""
+    out = cov.copy()
+    ok = np.isfinite(var) & np.isfinite(cov).all(axis=(1, 2))
+    dd = d[ok]
+    ch = np.einsum("ki,kij,kj->k", dd, cov[ok], dd)
+    out[ok] += (var[ok] - ch)[:, None, None] * np.einsum("ki,kj->kij", dd, dd)
+    return out
+
+
 def _fit_nodes(
     model: StripModel,
     P_all: FloatArray,
     radius: float,
     min_confidence: float,
     joint: bool,
+    max_sigma_rel: float = MAX_SIGMA_REL,
 ) -> tuple[NodeFit, NDArray[np.bool_], list[str]]:
-    """Local node fits, confident ones kept, heights refined jointly when ``joint``.
+    """Local node fits, good ones kept, heights refined jointly when ``joint``.
 
-    Returns the fit, the nodes found confidently and the reasons of the missing ones.
+    Nodes whose fit quality (walls seen, points, strip width, agreement) is below
+    ``min_confidence`` are missing. The others get their covariance from the fits
+    (the heights' from the joint fit where refined), the confidence derived from
+    it, and ``uncertain`` when their largest standard deviation exceeds
+    ``max_sigma_rel * l``; only certain nodes serve the joint heights. Returns the
+    fit, the nodes found and the reasons of the missing ones.
     """
     from scipy.spatial import cKDTree
 
@@ -299,13 +326,22 @@ def _fit_nodes(
     found = fit.found & ~low
     reasons = list(fit.reason)
     for v in np.flatnonzero(low):
-        reasons[v] = f"low confidence {fit.confidence[v]:.2f} < {min_confidence}"
+        reasons[v] = f"low fit quality {fit.confidence[v]:.2f} < {min_confidence}"
+    assert fit.covariance is not None
+    cov = np.where(found[:, None, None], fit.covariance, np.nan)
+    uncertain = found & is_uncertain(max_sigma(cov), l, max_sigma_rel)
     if joint:
-        # heights from the whole walls between confidently found nodes, jointly
-        refined, _ = refine_heights(
-            mesh, P_all, fit.positions, fit.directions, found, delta=delta, length=l, tree=tree
-        )
+        # heights from the whole walls between certain nodes, jointly
+        refined, _, var = refine_heights(
+            mesh, P_all, fit.positions, fit.directions, found & ~uncertain,
+            delta=delta, length=l, tree=tree,
+        )  # fmt: skip
         fit = replace(fit, positions=np.where(found[:, None], refined, fit.positions))
+        cov = _with_height_variance(cov, fit.directions, var)
+    sig = max_sigma(cov)
+    uncertain = found & is_uncertain(sig, l, max_sigma_rel)
+    conf = np.where(found, confidence(sig, l, max_sigma_rel), 0.0)
+    fit = replace(fit, confidence=conf, covariance=cov, uncertain=uncertain)
     return fit, found, reasons
 
 
@@ -316,34 +352,46 @@ def recover(
     radius: float = 0.3,
     min_confidence: float = 0.3,
     joint_heights: bool = True,
+    max_sigma_rel: float = MAX_SIGMA_REL,
 ) -> RecoveredNodes:
     """Stage 3: the as-built nodes and hinge directions, in the design frame.
 
     Local hinge fits at every node (:func:`scans.nodes.recover_nodes`) on all
-    loaded points, registered; low-confidence nodes are reported missing; with
-    ``joint_heights`` (walls only) the heights are refined jointly
-    (:func:`scans.heights.refine_heights`). The found nodes are then rigidly
+    loaded points, registered; nodes of low fit quality are reported missing;
+    every found node gets a covariance from its fits and a confidence from it,
+    and is ``uncertain`` when its largest standard deviation exceeds
+    ``max_sigma_rel * l`` (:mod:`scans.uncertainty`); with ``joint_heights``
+    (walls only) the heights of the certain nodes are refined jointly
+    (:func:`scans.heights.refine_heights`). The certain nodes are then rigidly
     best-fitted onto the design nodes (this fixes ICP's weak normal direction).
 
     Raises
     ------
-    ScanError : fewer than 3 nodes were recovered.
+    ScanError : fewer than 3 nodes were recovered with certainty, or a bad option.
     """
+    check_max_sigma(max_sigma_rel)
     model = loaded.model
     T = registration.transform
     joint = model.surface == "walls" and joint_heights
-    fit, found, reasons = _fit_nodes(model, _apply(T, loaded.points), radius, min_confidence, joint)
-    if found.sum() < 3:
+    fit, found, reasons = _fit_nodes(
+        model, _apply(T, loaded.points), radius, min_confidence, joint, max_sigma_rel
+    )
+    certain = found & fit.certain
+    if certain.sum() < 3:
         raise ScanError(
-            f"{loaded.name}: only {int(found.sum())} of {model.mesh.n_vertices} nodes could be "
-            "recovered"
+            f"{loaded.name}: only {int(certain.sum())} of {model.mesh.n_vertices} nodes could be "
+            "recovered with certainty"
         )
     Tp = procrustes(
-        fit.positions[found], model.mesh.vertices[found], np.maximum(fit.confidence[found], 1e-3)
+        fit.positions[certain],
+        model.mesh.vertices[certain],
+        np.maximum(fit.confidence[certain], 1e-3),
     )
     Rp = Tp[:3, :3]
     pos = np.where(found[:, None], fit.positions @ Rp.T + Tp[:3, 3], np.nan)
     dirs = np.where(found[:, None], fit.directions @ Rp.T, np.nan)
+    assert fit.covariance is not None and fit.uncertain is not None
+    cov = np.where(found[:, None, None], Rp @ fit.covariance @ Rp.T, np.nan)
     fit = NodeFit(
         pos,
         dirs,
@@ -354,6 +402,9 @@ def recover(
         fit.residual,
         fit.extent,
         reasons,
+        cov,
+        found & fit.uncertain,
     )
     points = _apply(Tp, _apply(T, loaded.kept))
-    return RecoveredNodes(fit, T, Tp, points, "joint" if joint else "local", min_confidence)
+    heights = "joint" if joint else "local"
+    return RecoveredNodes(fit, T, Tp, points, heights, min_confidence, max_sigma_rel)

@@ -45,7 +45,7 @@ def test_perturbed_heights_are_recovered_from_whole_walls(sim):
     _, N = _heights(sim, V)
     start = V + 0.003 * L * rng.standard_normal(len(V))[:, None] * N
     found = np.ones(len(V), dtype=bool)
-    out, dh = refine_heights(m, sim.points, start, N, found, delta=strip_width(m) / 2, length=L)
+    out, dh, _ = refine_heights(m, sim.points, start, N, found, delta=strip_width(m) / 2, length=L)
     h0, _ = _heights(sim, start)
     h1, _ = _heights(sim, out)
     rms0 = float(np.sqrt(np.mean(h0**2))) / L
@@ -72,7 +72,7 @@ def test_missing_nodes_stay_missing_and_poorly_connected_nodes_keep_their_height
     found[missing] = False
     pos = V.copy()
     pos[missing] = np.nan
-    out, dh = refine_heights(m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L)
+    out, dh, _ = refine_heights(m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L)
     assert np.isnan(out[missing]).all() and (dh[missing] == 0).all()
     # a node with a wall towards a missing node is not refined (that wall has no model)
     fixed = [w for w in range(len(V)) if found[w] and nb[w] & set(missing)]
@@ -90,7 +90,7 @@ def test_a_hole_at_a_node_does_not_pull_its_height(sim):
     P = P[np.linalg.norm(P - V[v], axis=1) > 0.25 * L]
     found = np.ones(len(V), dtype=bool)
     start = V + 0.002 * L * N
-    out, _ = refine_heights(m, P, start, N, found, delta=strip_width(m) / 2, length=L)
+    out, _, _ = refine_heights(m, P, start, N, found, delta=strip_width(m) / 2, length=L)
     h, _ = _heights(sim, out)
     # the far parts of its walls still see the band: no pull, and a plausible height
     assert abs(h[v]) / L < 0.004, h[v] / L
