@@ -96,6 +96,31 @@ def _wall_coordinates(
     return s, tau, z, alpha, beta, Le
 
 
+def _near_wall(
+    points: FloatArray,
+    pi: IntArray,
+    ei: IntArray,
+    Va: FloatArray,
+    e: FloatArray,
+    plane_m: FloatArray,
+    slack_z: FloatArray,
+    slack_s: FloatArray,
+    g: FloatArray,
+) -> tuple[IntArray, IntArray]:
+    """The candidate pairs (point ``pi``, wall ``ei``) near the wall's middle plane and span.
+
+    A superset of the pairs :func:`wall_bands` keeps: ``slack_z`` bounds the distance
+    of the ruled wall from its middle plane (plus the plane tolerance), ``slack_s``
+    the shift of the position along the edge by the band coordinate.
+    """
+    R = points[pi] - Va[ei]
+    z0 = np.einsum("ij,ij->i", R, plane_m[ei])
+    s0 = np.einsum("ij,ij->i", R, e[ei]) / np.einsum("ij,ij->i", e[ei], e[ei])
+    gi, ss = g[ei], slack_s[ei]
+    ok = (np.abs(z0) <= slack_z[ei]) & (s0 >= gi - ss) & (s0 <= 1 - gi + ss)
+    return pi[ok], ei[ok]
+
+
 def wall_bands(
     points: FloatArray,
     tree: Any,
@@ -124,6 +149,17 @@ def wall_bands(
     L = np.linalg.norm(e, axis=1)
     reach = np.hypot(0.5 * L, 1.5 * delta) + plane_tol
     mid = 0.5 * (Va + Vb)
+    # a cheap first test against each wall's middle plane (its ruling twists by at most
+    # 1.5 delta |n_a - n_b| / 2 away from it), so that the exact wall coordinates are
+    # computed only for the candidate pairs that can pass
+    eh = e / L[:, None]
+    nm = da + db
+    plane_m = np.cross(eh, nm - np.einsum("ij,ij->i", nm, eh)[:, None] * eh)
+    plane_m /= np.maximum(np.linalg.norm(plane_m, axis=1, keepdims=True), 1e-12)
+    twist = np.linalg.norm(da - db, axis=1)
+    slack_z = plane_tol + 1.5 * delta * (0.5 * twist + 0.05)
+    lean = np.maximum(np.abs(np.einsum("ij,ij->i", da, eh)), np.abs(np.einsum("ij,ij->i", db, eh)))
+    slack_s = (1.5 * delta * (lean + 0.05) + plane_tol) / L
     counts = np.asarray(tree.query_ball_point(mid, reach, return_length=True), dtype=np.int64)
     parts: list[tuple[NDArray[Any], ...]] = []
     start = 0
@@ -133,6 +169,7 @@ def wall_bands(
         cnt = np.array([len(x) for x in near], dtype=np.int64)
         ei = np.repeat(np.arange(start, stop), cnt)
         pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])
+        pi, ei = _near_wall(points, pi, ei, Va, e, plane_m, slack_z, slack_s, gap / L)
         s, tau, z, alpha, beta, Le = _wall_coordinates(points, pi, ei, Va, e, da, db)
         g = gap / Le
         ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
@@ -196,8 +233,7 @@ def inverse_diagonal(H: Any, block: int = 512) -> FloatArray:
     """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n).
 
     One sparse LU factorisation, then solves for blocks of unit vectors
-    (memory ``n * block``); the heights' Hessian is banded by the mesh, so this
-    is fast for thousands of nodes.
+    (memory ``n * block``).
     """
     from scipy.sparse.linalg import splu
 

@@ -164,16 +164,19 @@ def _hinge_plane(
     else:
         A = np.column_stack([np.ones_like(u), u, t, u * t])
         rhs = z
-    p, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    # normal equations: (AᵀA)⁻¹ gives the fit and its covariance at once (3 or 4 unknowns)
+    try:
+        Ainv = np.linalg.inv(A.T @ A)
+        p = Ainv @ (A.T @ rhs)
+        v00 = float(Ainv[0, 0])
+    except np.linalg.LinAlgError:
+        p, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+        v00 = np.inf
     a, b, c = p[0], p[1], p[2]
     n = m - b * eu - c * et
     n /= np.linalg.norm(n)
     sig = max(1.4826 * float(np.median(np.abs(rhs - A @ p))), floor)
-    AtA = A.T @ A
-    try:
-        var = sig**2 * float(np.linalg.inv(AtA)[0, 0])
-    except np.linalg.LinAlgError:
-        var = np.inf
+    var = sig**2 * v00
     if not np.isfinite(var) or var < 0:
         var = np.inf
     return n, float(n @ (c0 + a * m)), var
@@ -213,6 +216,48 @@ def _band_objective(
     return nll, c0
 
 
+def _band_newton(h: FloatArray, delta: float, sigma: float, iters: int = 30) -> tuple[float, float]:
+    """:func:`band_centre_variance` for ``walls`` by a safeguarded Newton iteration.
+
+    The analytic derivatives of :func:`scans.heights._band_nll` (the same band
+    model) give the step and, at the optimum, the information; the search stays
+    within half a band of the start, as the bounded search did.
+    """
+    from .heights import _band_nll
+
+    s = np.full(len(h), max(sigma, 1e-6 * delta))
+    m = len(h)
+    j = 1 + int(0.005 * m)
+    hs = np.partition(h, (j - 1, m - j))
+    lo_h, hi_h = float(hs[j - 1]), float(hs[m - j])
+    span = max(hi_h - lo_h, delta) + 6 * float(s[0])
+    c0 = 0.5 * (lo_h + hi_h)
+    lo, hi = c0 - 0.5 * delta, c0 + 0.5 * delta
+    c = c0
+    f, d1, d2 = _band_nll(h - c, delta, s, 0.01, span)
+    cur = float(f.sum())
+    tol = 1e-5 * delta
+    for _ in range(iters):
+        g = -float(d1.sum())  # d/dc of the sum: x = h - c
+        H = float(d2.sum())
+        step = -g / H if H > 0 else -np.sign(g) * 0.1 * delta
+        lam = 1.0
+        while True:
+            cn = min(max(c + lam * step, lo), hi)
+            fn, n1, n2 = _band_nll(h - cn, delta, s, 0.01, span)
+            new = float(fn.sum())
+            if new <= cur or abs(cn - c) < tol:
+                break
+            lam *= 0.5
+        moved = abs(cn - c)
+        c, cur, d1, d2 = cn, new, n1, n2
+        if moved < tol:
+            break
+    info = float(d2.sum())
+    var = 1.0 / info if info > 0 else delta**2
+    return c, float(min(var, delta**2))
+
+
 def band_centre(h: FloatArray, delta: float, sigma: float, surface: Surface) -> float:
     """Maximum-likelihood centre c of a strip band seen across the hinge.
 
@@ -237,6 +282,8 @@ def band_centre_variance(
     """
     from scipy.optimize import minimize_scalar
 
+    if surface == "walls":
+        return _band_newton(h, delta, sigma)
     nll, c0 = _band_objective(h, delta, sigma, surface)
     res = minimize_scalar(
         nll,

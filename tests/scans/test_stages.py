@@ -197,7 +197,7 @@ def test_report_puts_the_stage_results_together(small_quad_stages):
         == r["nodes"]["total"] - len(r["nodes"]["missing"])
     )
     assert r["registration"]["transform"] == s.nodes.transform.tolist()
-    assert r["edge_length"]["std_rel"] == s.measured.metrics.edge_length.std_rel
+    assert r["edge_length"] == s.measured.edge_length  # noise-corrected over measured edges
     assert r["scan"]["points_used"] == len(s.loaded.kept) == r["distance"]["count"]
     design = _small()
     assert len(s.report.node_table) == design.n_vertices
