@@ -305,8 +305,9 @@ def test_report_keys_on_a_smaller_scan(small_quad_stages, tmp_path):
     html = (tmp_path / "out" / "report.html").read_text()
     assert "data:image/png;base64," in html and "<img src='http" not in html
     built = solver.read(tmp_path / "out" / "as_built.cmesh.json")
+    # the `metrics` key is exactly fabkit check on the written as-built mesh
     assert solver.check(built).summary["edge_length"]["std_rel"] == pytest.approx(
-        r["edge_length"]["std_rel"], rel=1e-12
+        r["metrics"]["edge_length"]["std_rel"], rel=1e-12
     )
     assert len((tmp_path / "out" / "nodes.csv").read_text().splitlines()) == 12 * 10 + 1
 
