@@ -165,7 +165,8 @@ def wall_bands(
     start = 0
     while start < len(e):
         stop = start + max(1, int(np.searchsorted(np.cumsum(counts[start:]), chunk)))
-        near = tree.query_ball_point(mid[start:stop], reach[start:stop])
+        # unsorted: the pairs are grouped by wall and point below anyway
+        near = tree.query_ball_point(mid[start:stop], reach[start:stop], return_sorted=False)
         cnt = np.array([len(x) for x in near], dtype=np.int64)
         ei = np.repeat(np.arange(start, stop), cnt)
         pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])
@@ -229,15 +230,18 @@ def _newton_system(
     return np.asarray(g, dtype=np.float64), H
 
 
-def inverse_diagonal(H: Any, block: int = 512) -> FloatArray:
+def inverse_diagonal(H: Any, block: int = 512, dense: int = 2000) -> FloatArray:
     """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n).
 
-    One sparse LU factorisation, then solves for blocks of unit vectors
-    (memory ``n * block``).
+    A dense inverse up to ``dense`` unknowns; above, one sparse LU factorisation
+    and solves for blocks of unit vectors (memory ``n * block``).
     """
     from scipy.sparse.linalg import splu
 
     n = H.shape[0]
+    if n <= dense:
+        # faster than SuperLU's many-right-hand-side solves at this size
+        return np.asarray(np.diag(np.linalg.inv(H.toarray())), dtype=np.float64)
     lu = splu(H.tocsc())
     out = np.empty(n)
     for start in range(0, n, block):
@@ -259,6 +263,7 @@ def solve_heights(
     eps: float = 0.01,
     iters: int = 10,
     xtol: float = 1e-6,
+    variance: bool = True,
 ) -> tuple[FloatArray, FloatArray]:
     """Maximum-likelihood height changes of the ``free`` nodes from the wall bands.
 
@@ -272,7 +277,8 @@ def solve_heights(
     -------
     x : (n,) float64 Δ, mm.
     var : (n,) float64 each height's variance, mm²: the diagonal of the inverse
-        Hessian (observed information) at the optimum (NaN for fixed nodes).
+        Hessian (observed information) at the optimum (NaN for fixed nodes; all NaN
+        without ``variance``).
     """
     from scipy.sparse.linalg import spsolve
 
@@ -304,6 +310,8 @@ def solve_heights(
         cur, d1, d2 = new, nd1, nd2
         if lam * float(np.max(np.abs(step), initial=0.0)) < xtol or improved < 1e-12 * abs(cur):
             break
+    if not variance:
+        return x, np.full(n, np.nan)
     _, H = _newton_system(bands, a, b, free, d1, d2)
     var = np.where(free, inverse_diagonal(H), np.nan)
     return x, var
@@ -376,12 +384,12 @@ def refine_heights(
     if tree is None:
         tree = cKDTree(points)
     a, b = Eu[:, 0], Eu[:, 1]
-    for _ in range(rounds):
+    for r in range(rounds):
         bands = wall_bands(
             points, tree, out[a], out[b], directions[a], directions[b],
             delta=delta, gap=r_in * length, plane_tol=plane_tol * length, floor=1e-4 * length,
         )  # fmt: skip
-        x, var = solve_heights(bands, a, b, free, delta=delta)
+        x, var = solve_heights(bands, a, b, free, delta=delta, variance=r == rounds - 1)
         out[free] += x[free, None] * directions[free]
         dh += x
     return out, dh, var

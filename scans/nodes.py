@@ -167,10 +167,10 @@ def _hinge_plane(
     # normal equations: (AᵀA)⁻¹ gives the fit and its covariance at once (3 or 4 unknowns)
     try:
         Ainv = np.linalg.inv(A.T @ A)
-        p = Ainv @ (A.T @ rhs)
+        p = np.asarray(Ainv @ (A.T @ rhs), dtype=np.float64)
         v00 = float(Ainv[0, 0])
     except np.linalg.LinAlgError:
-        p, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+        p = np.asarray(np.linalg.lstsq(A, rhs, rcond=None)[0], dtype=np.float64)
         v00 = np.inf
     a, b, c = p[0], p[1], p[2]
     n = m - b * eu - c * et
@@ -553,7 +553,7 @@ def _fit_pass(
     E = mesh.edges
     inc = _incident(mesh)
     n = mesh.n_vertices
-    near = tree.query_ball_point(guess_pos, win.reach)
+    near = tree.query_ball_point(guess_pos, win.reach, return_sorted=False)
     P_out = np.full((n, 3), np.nan)
     D_out = np.full((n, 3), np.nan)
     conf = np.zeros(n)
