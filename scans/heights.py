@@ -165,8 +165,7 @@ def wall_bands(
     start = 0
     while start < len(e):
         stop = start + max(1, int(np.searchsorted(np.cumsum(counts[start:]), chunk)))
-        # unsorted: the pairs are grouped by wall and point below anyway
-        near = tree.query_ball_point(mid[start:stop], reach[start:stop], return_sorted=False)
+        near = tree.query_ball_point(mid[start:stop], reach[start:stop])
         cnt = np.array([len(x) for x in near], dtype=np.int64)
         ei = np.repeat(np.arange(start, stop), cnt)
         pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])

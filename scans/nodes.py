@@ -29,6 +29,7 @@ The heights are then refined jointly from the whole walls (``walls`` only):
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -101,6 +102,25 @@ def _incident(mesh: CMesh) -> list[IntArray]:
     return [eid[order[split[i] : split[i + 1]]] for i in range(n)]
 
 
+def _median(x: FloatArray) -> float:
+    """``np.median`` of a 1-D array without its overhead (the hot path calls it per wall)."""
+    n = len(x)
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2)
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """The cross product of two 3-vectors."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _plane(
     X: FloatArray, iters: int = 3, floor: float = 0.0
 ) -> tuple[FloatArray, float, FloatArray, float]:
@@ -116,7 +136,7 @@ def _plane(
         nrm = vecs[:, 0]
         off = float(nrm @ c)
         r = X @ nrm - off
-        sig = max(1.4826 * float(np.median(np.abs(r[keep]))), floor)
+        sig = max(1.4826 * _median(np.abs(r[keep])), floor)
         new = np.abs(r) <= 3.0 * sig
         if new.sum() < 3 or np.array_equal(new, keep):
             break
@@ -151,7 +171,7 @@ def _hinge_plane(
     """
     et = d0 - (d0 @ m) * m
     et /= np.linalg.norm(et)
-    eu = np.cross(et, m)
+    eu = _cross(et, m)
     if eu @ u_dir < 0:
         eu = -eu
     R = X - c0
@@ -175,7 +195,7 @@ def _hinge_plane(
     a, b, c = p[0], p[1], p[2]
     n = m - b * eu - c * et
     n /= np.linalg.norm(n)
-    sig = max(1.4826 * float(np.median(np.abs(rhs - A @ p))), floor)
+    sig = max(1.4826 * _median(np.abs(rhs - A @ p)), floor)
     var = sig**2 * v00
     if not np.isfinite(var) or var < 0:
         var = np.inf
@@ -390,7 +410,10 @@ def _assign_walls(
     # angular window: half the smallest gap between walls, at most 25 degrees
     gaps = np.arccos(np.clip(U @ U.T, -1, 1))[~np.eye(len(U), dtype=bool)]
     half = min(np.radians(25.0), 0.5 * float(gaps.min())) if len(gaps) else np.radians(25)
-    M = np.cross(d0, U)  # predicted wall-plane normals
+    M = np.column_stack(
+        [d0[1] * U[:, 2] - d0[2] * U[:, 1], d0[2] * U[:, 0] - d0[0] * U[:, 2],
+         d0[0] * U[:, 1] - d0[1] * U[:, 0]]
+    )  # predicted wall-plane normals, d0 x U (np.cross is slow on small arrays)  # fmt: skip
     dist = np.abs(np.einsum("pi,pi->p", Q, M[best]))
     ok = (np.take_along_axis(cosang, best[:, None], 1)[:, 0] >= np.cos(half)) & (dist <= plane_tol)
     return X, best, ok, M
@@ -553,7 +576,7 @@ def _fit_pass(
     E = mesh.edges
     inc = _incident(mesh)
     n = mesh.n_vertices
-    near = tree.query_ball_point(guess_pos, win.reach, return_sorted=False)
+    near = tree.query_ball_point(guess_pos, win.reach)
     P_out = np.full((n, 3), np.nan)
     D_out = np.full((n, 3), np.nan)
     conf = np.zeros(n)
