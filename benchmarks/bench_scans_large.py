@@ -17,7 +17,9 @@ Side by side in the same run, on the same points: the code of git revision
 package is exported to a temporary folder and imported under another name),
 and the plain nearest-neighbour baseline (each design node replaced by the
 mean of the scan points within 0.05 l: fast, but blind to the walls).
-Each method runs in its own subprocess so that its peak RSS is its own.
+Each method runs in its own subprocess so that its peak RSS is its own; with
+``--repeat N`` the methods run N times interleaved and the fastest run of each
+is printed (the machine is shared: load varies during a run).
 """
 
 from __future__ import annotations
@@ -124,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, default=2_000_000)
     ap.add_argument("--baseline", default="ba86964", help="git revision of the old code")
     ap.add_argument("--no-baseline", action="store_true", help="skip the old code")
+    ap.add_argument("--repeat", type=int, default=1, help="interleaved runs; fastest kept")
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--child", nargs=2, metavar=("MODE", "WORK"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -150,7 +153,12 @@ def main(argv: list[str] | None = None) -> int:
             f"(simulated in {t_sim:.1f} s); truth edge std/l {t['edge_length']['std_rel']:.4f}"
         )
         modes = ["fabkit", "nearest"] + ([] if a.no_baseline else ["base"])
-        rows = {m: _run(m, work) for m in modes}
+        # interleaved repeats, the fastest of each kept: the machine is shared
+        runs: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
+        for _ in range(a.repeat):
+            for m in modes:
+                runs[m].append(_run(m, work))
+        rows = {m: min(r, key=lambda x: x["total_s"]) for m, r in runs.items()}
     print(f"{'':8} {'nodes s':>8} {'heights s':>10} {'total s':>8} {'RSS GB':>7} "
           f"{'found':>6} {'node RMS/l':>11} {'edge std/l raw':>15}")  # fmt: skip
     for m, r in rows.items():
