@@ -9,7 +9,8 @@ scan is a simulated as-built model (demo quad C-mesh, l = 20 mm, paper
 magnitudes, noise 0.0025 l, 1 % outliers, 3 holes), analysed at the true pose:
 registration is a stage of its own (``benchmarks/bench_scans.py`` times the
 whole analysis). Printed per run: the local node fits (three passes), the joint
-heights, their sum, the peak RSS, the node RMS against the truth and the
+heights, their sum (wall clock; and the process CPU time, less sensitive to the
+load of a shared machine), the peak RSS, the node RMS against the truth and the
 accuracy of the edge and sphericity std.
 
 Side by side in the same run, on the same points: the code of git revision
@@ -67,6 +68,7 @@ def _child(mode: str, work: str) -> dict[str, float]:
     N = mesh_normals(mesh)
     delta = strip_width(mesh) / 2
     out: dict[str, float] = {}
+    c0 = time.process_time()
     t0 = time.perf_counter()
     if mode == "nearest":
         tree = cKDTree(P)
@@ -75,6 +77,7 @@ def _child(mode: str, work: str) -> dict[str, float]:
         pos = np.array([P[i].mean(axis=0) if len(i) else v for i, v in zip(near, V, strict=True)])
         found = np.ones(len(pos), dtype=bool)
         t1 = t2 = time.perf_counter()
+        c1 = c2 = time.process_time()
     else:
         if mode == "base":
             sys.path.insert(0, meta["base_dir"])
@@ -86,12 +89,14 @@ def _child(mode: str, work: str) -> dict[str, float]:
         tree = cKDTree(P)
         fit = nodes.recover_nodes(mesh, N, P, delta=delta, length=L, tree=tree)
         t1 = time.perf_counter()
+        c1 = time.process_time()
         found = fit.found
         res = heights.refine_heights(
             mesh, P, fit.positions, fit.directions, found, delta=delta, length=L, tree=tree
         )
         pos = np.where(found[:, None], res[0], np.nan)
         t2 = time.perf_counter()
+        c2 = time.process_time()
     err = np.linalg.norm(pos[found] - truth[found], axis=1)
     from solver.geometry import edge_lengths
 
@@ -102,6 +107,9 @@ def _child(mode: str, work: str) -> dict[str, float]:
         nodes_s=t1 - t0,
         heights_s=t2 - t1,
         total_s=t2 - t0,
+        nodes_cpu_s=c1 - c0,
+        heights_cpu_s=c2 - c1,
+        total_cpu_s=c2 - c0,
         found=float(found.sum()),
         node_rms_rel=float(np.sqrt(np.mean(err**2)) / L),
         edge_std_rel_raw=float(np.std(Lb) / np.mean(Lb)),
@@ -159,17 +167,19 @@ def main(argv: list[str] | None = None) -> int:
             for m in modes:
                 runs[m].append(_run(m, work))
         rows = {m: min(r, key=lambda x: x["total_s"]) for m, r in runs.items()}
-    print(f"{'':8} {'nodes s':>8} {'heights s':>10} {'total s':>8} {'RSS GB':>7} "
+    print(f"{'':8} {'nodes s':>8} {'heights s':>10} {'total s':>8} {'CPU s':>14} {'RSS GB':>7} "
           f"{'found':>6} {'node RMS/l':>11} {'edge std/l raw':>15}")  # fmt: skip
     for m, r in rows.items():
         print(
             f"{m:8} {r['nodes_s']:8.1f} {r['heights_s']:10.1f} {r['total_s']:8.1f} "
+            f"{r['nodes_cpu_s']:6.1f}+{r['heights_cpu_s']:6.1f} "
             f"{r['peak_rss_gb']:7.2f} {int(r['found']):6d} {r['node_rms_rel']:11.4f} "
             f"{r['edge_std_rel_raw']:15.4f}"
         )
     if "base" in rows:
         ratio = rows["base"]["total_s"] / rows["fabkit"]["total_s"]
-        print(f"speed-up over {a.baseline} in this run: {ratio:.2f}x")
+        cpu = rows["base"]["total_cpu_s"] / rows["fabkit"]["total_cpu_s"]
+        print(f"speed-up over {a.baseline} in this run: {ratio:.2f}x wall, {cpu:.2f}x CPU time")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
