@@ -104,7 +104,7 @@ def analyze(
         (:func:`scans.heights.refine_heights`; ``surface="walls"`` only).
     max_sigma_rel : found nodes whose largest standard deviation (from the fits'
         covariance, :mod:`scans.uncertainty`) exceeds this times l are reported
-        ``uncertain`` and left out of the statistics (default 0.003).
+        ``uncertain`` and left out of the statistics (default 0.01).
 
     Raises
     ------

@@ -241,12 +241,13 @@ def _band_newton(h: FloatArray, delta: float, sigma: float, iters: int = 30) -> 
 
     The analytic derivatives of :func:`scans.heights._band_nll` (the same band
     model) give the step and, at the optimum, the information; the search stays
-    within half a band of the start, as the bounded search did.
+    within half a band of the start, as the bounded search did. With noise below
+    the sample spacing ``2δ / len(h)`` the variance is at most that spacing squared.
     """
     from .heights import _band_nll
 
-    s = np.full(len(h), max(sigma, 1e-6 * delta))
     m = len(h)
+    s = np.full(m, max(sigma, 1e-6 * delta))
     j = 1 + int(0.005 * m)
     hs = np.partition(h, (j - 1, m - j))
     lo_h, hi_h = float(hs[j - 1]), float(hs[m - j])
@@ -275,6 +276,11 @@ def _band_newton(h: FloatArray, delta: float, sigma: float, iters: int = 30) -> 
             break
     info = float(d2.sum())
     var = 1.0 / info if info > 0 else delta**2
+    spacing = 2 * delta / max(m, 1)
+    if float(s[0]) < spacing:
+        # noise below the sample spacing (a noise-free mesh scan): the likelihood is
+        # flat between the extreme points; the spacing sets the precision instead
+        var = min(var, spacing**2)
     return c, float(min(var, delta**2))
 
 

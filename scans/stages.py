@@ -282,12 +282,17 @@ def _apply(T: FloatArray, P: FloatArray) -> FloatArray:
 
 
 def _with_height_variance(cov: FloatArray, d: FloatArray, var: FloatArray) -> FloatArray:
-    """``cov`` with its variance along each hinge ``d`` replaced by ``var`` where finite."""
+    """``cov`` with its variance along each hinge ``d`` replaced by ``var`` where finite.
+
+    The joint fit uses the local fit's points and more, so it is never taken as
+    less certain than the local one (its information can vanish on noise-free scans).
+    """
     out = cov.copy()
     ok = np.isfinite(var) & np.isfinite(cov).all(axis=(1, 2))
     dd = d[ok]
     ch = np.einsum("ki,kij,kj->k", dd, cov[ok], dd)
-    out[ok] += (var[ok] - ch)[:, None, None] * np.einsum("ki,kj->kij", dd, dd)
+    new = np.minimum(var[ok], ch)
+    out[ok] += (new - ch)[:, None, None] * np.einsum("ki,kj->kij", dd, dd)
     return out
 
 

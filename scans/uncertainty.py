@@ -33,13 +33,14 @@ from .errors import ScanError
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: Default threshold on a node's largest standard deviation, relative to l. The
-#: paper's models deviate by 0.005-0.035 l (edge and sphericity std, §6.2), and the
-#: noise of a good scan (0.0025 l) gives found nodes 0.0003-0.0015 l: 0.003 l keeps
-#: those and drops nodes whose error alone would be a third of the smallest
-#: deviation measured (0.009 l edge std of the quad model); the issue's failing nodes
-#: (walls crossing at 8-15 deg) are off by 0.004-0.12 l.
-MAX_SIGMA_REL = 0.003
+#: Default threshold on a node's largest standard deviation, relative to l: the issue's
+#: own criterion (flag the nodes that can be off by more than 0.01 l). Good scans give
+#: found nodes 0.001-0.002 l (noise 0.0025 l, about 200 points per wall), partly
+#: visible ones up to 0.006 l; their noise is what the corrected statistics subtract.
+#: 0.003 l was tried first: small and sparse scans lost a large share of their stars
+#: (an 8 x 7 K-net at 25 000 points: 22 -> 10 stars, sphericity -35 %; a 60 000-sample
+#: STL of the demo model kept no interior vertex).
+MAX_SIGMA_REL = 0.01
 
 #: Bootstrap replicates of :func:`noise_corrected`.
 BOOTSTRAP = 1000

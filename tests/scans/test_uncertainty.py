@@ -199,7 +199,7 @@ def test_a_perfect_build_reads_its_noise_floor_raw_and_near_zero_corrected(perfe
     # the propagated noise explains most of the raw spread
     assert el["noise_rel"] == pytest.approx(el["std_rel_raw"], rel=0.25)
     assert sp["noise_rel"] == pytest.approx(sp["std_rel_raw"], rel=0.25)
-    assert el["std_rel_ci95"][0] == 0.0 and el["std_rel_ci95"][1] < 0.001
+    assert el["std_rel_ci95"][0] < 0.0002 and el["std_rel_ci95"][1] < 0.001
 
 
 def test_a_build_with_known_std_is_read_within_15_percent_with_an_interval(built):
