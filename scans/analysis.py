@@ -42,6 +42,7 @@ from .stages import (
     set_threads,
 )
 from .tolerance import DEFAULT_TOLERANCE, check_tolerance
+from .uncertainty import MAX_SIGMA_REL, check_max_sigma
 
 __all__ = [
     "REPORT_FORMAT",
@@ -80,6 +81,7 @@ def analyze(
     threads: int | None = 1,
     joint_heights: bool = True,
     tolerance: tuple[float, float] = DEFAULT_TOLERANCE,
+    max_sigma_rel: float = MAX_SIGMA_REL,
 ) -> ScanReport:
     """Analyse a scan of a built model against its design (§6.2).
 
@@ -94,7 +96,8 @@ def analyze(
     seed : seeds subsampling and RANSAC (the result is deterministic for a seed).
     max_points : at most about this many scan points are kept in memory.
     min_fitness : registration fitness below this is a failure.
-    min_confidence : nodes fitted with a lower confidence are reported missing.
+    min_confidence : nodes whose fit quality (walls seen, points per wall, strip
+        width, agreement of the walls) is lower are reported missing.
     estimate_scale : estimate a residual scale after ICP.
     seeds : number of RANSAC runs.
     radius : scan points within ``radius * l`` of a hinge are used for it.
@@ -104,6 +107,9 @@ def analyze(
     tolerance : ``(edge_rel, sphericity_rel)`` relative to l: pass/fail of every edge,
         star and node (:mod:`scans.tolerance`; default five of the paper's quad
         standard deviations, §6.2: ``(0.045, 0.03)``); ``ScanReport.tolerance``.
+    max_sigma_rel : found nodes whose largest standard deviation (from the fits'
+        covariance, :mod:`scans.uncertainty`) exceeds this times l are reported
+        ``uncertain`` and left out of the statistics (default 0.01).
 
     Raises
     ------
@@ -115,6 +121,7 @@ def analyze(
     check_surface(surface)
     check_fitness(min_fitness)
     tol = check_tolerance(tolerance)
+    check_max_sigma(max_sigma_rel)
     set_threads(threads)
     loaded = load(
         scan, design, units=units, surface=surface, width=width, max_points=max_points, seed=seed
@@ -128,9 +135,18 @@ def analyze(
         threads=threads,
     )
     nodes = recover(
-        loaded, reg, radius=radius, min_confidence=min_confidence, joint_heights=joint_heights
+        loaded,
+        reg,
+        radius=radius,
+        min_confidence=min_confidence,
+        joint_heights=joint_heights,
+        max_sigma_rel=max_sigma_rel,
     )
     measured = measure(
-        loaded.model, nodes.fit, points=nodes.points, metadata=loaded.as_built_metadata()
+        loaded.model,
+        nodes.fit,
+        points=nodes.points,
+        metadata=loaded.as_built_metadata(),
+        seed=seed,
     )
     return report(loaded, reg, nodes, measured, seed=seed, tolerance=tol)

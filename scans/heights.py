@@ -96,6 +96,31 @@ def _wall_coordinates(
     return s, tau, z, alpha, beta, Le
 
 
+def _near_wall(
+    points: FloatArray,
+    pi: IntArray,
+    ei: IntArray,
+    Va: FloatArray,
+    e: FloatArray,
+    plane_m: FloatArray,
+    slack_z: FloatArray,
+    slack_s: FloatArray,
+    g: FloatArray,
+) -> tuple[IntArray, IntArray]:
+    """The candidate pairs (point ``pi``, wall ``ei``) near the wall's middle plane and span.
+
+    A superset of the pairs :func:`wall_bands` keeps: ``slack_z`` bounds the distance
+    of the ruled wall from its middle plane (plus the plane tolerance), ``slack_s``
+    the shift of the position along the edge by the band coordinate.
+    """
+    R = points[pi] - Va[ei]
+    z0 = np.einsum("ij,ij->i", R, plane_m[ei])
+    s0 = np.einsum("ij,ij->i", R, e[ei]) / np.einsum("ij,ij->i", e[ei], e[ei])
+    gi, ss = g[ei], slack_s[ei]
+    ok = (np.abs(z0) <= slack_z[ei]) & (s0 >= gi - ss) & (s0 <= 1 - gi + ss)
+    return pi[ok], ei[ok]
+
+
 def wall_bands(
     points: FloatArray,
     tree: Any,
@@ -124,6 +149,17 @@ def wall_bands(
     L = np.linalg.norm(e, axis=1)
     reach = np.hypot(0.5 * L, 1.5 * delta) + plane_tol
     mid = 0.5 * (Va + Vb)
+    # a cheap first test against each wall's middle plane (its ruling twists by at most
+    # 1.5 delta |n_a - n_b| / 2 away from it), so that the exact wall coordinates are
+    # computed only for the candidate pairs that can pass
+    eh = e / L[:, None]
+    nm = da + db
+    plane_m = np.cross(eh, nm - np.einsum("ij,ij->i", nm, eh)[:, None] * eh)
+    plane_m /= np.maximum(np.linalg.norm(plane_m, axis=1, keepdims=True), 1e-12)
+    twist = np.linalg.norm(da - db, axis=1)
+    slack_z = plane_tol + 1.5 * delta * (0.5 * twist + 0.05)
+    lean = np.maximum(np.abs(np.einsum("ij,ij->i", da, eh)), np.abs(np.einsum("ij,ij->i", db, eh)))
+    slack_s = (1.5 * delta * (lean + 0.05) + plane_tol) / L
     counts = np.asarray(tree.query_ball_point(mid, reach, return_length=True), dtype=np.int64)
     parts: list[tuple[NDArray[Any], ...]] = []
     start = 0
@@ -133,6 +169,7 @@ def wall_bands(
         cnt = np.array([len(x) for x in near], dtype=np.int64)
         ei = np.repeat(np.arange(start, stop), cnt)
         pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])
+        pi, ei = _near_wall(points, pi, ei, Va, e, plane_m, slack_z, slack_s, gap / L)
         s, tau, z, alpha, beta, Le = _wall_coordinates(points, pi, ei, Va, e, da, db)
         g = gap / Le
         ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
@@ -157,6 +194,64 @@ def wall_bands(
     return WallBands(ei, s, tau, z, alpha, beta, sig)
 
 
+def _newton_system(
+    bands: WallBands,
+    a: IntArray,
+    b: IntArray,
+    free: NDArray[np.bool_],
+    d1: FloatArray,
+    d2: FloatArray,
+) -> tuple[FloatArray, Any]:
+    """Gradient and (clipped, positive semi-definite) Hessian of the heights' NLL.
+
+    ``d1, d2`` are the per-point first and second derivatives of the band NLL in
+    the band coordinate; fixed nodes get a zero gradient and a unit pivot.
+    """
+    import scipy.sparse as sp
+
+    n = len(free)
+    m = len(a)
+    ia, ib = a[bands.wall], b[bands.wall]
+    fa, fb = free[a], free[b]
+    d2 = np.maximum(d2, 0.0)
+    al, be, w = bands.alpha, bands.beta, bands.wall
+    g = -(np.bincount(ia, d1 * al, n) + np.bincount(ib, d1 * be, n))
+    g[~free] = 0.0
+    Haa = np.bincount(w, d2 * al**2, m) * fa
+    Hbb = np.bincount(w, d2 * be**2, m) * fb
+    Hab = np.bincount(w, d2 * al * be, m) * (fa & fb)
+    diag = np.asarray(np.bincount(a, Haa, n) + np.bincount(b, Hbb, n), dtype=np.float64)
+    # a whisper of damping; nodes without information (fixed ones) get a unit pivot
+    diag += 1e-6 * float(diag.max(initial=0.0)) + (diag <= 0)
+    rows = np.concatenate([np.arange(n), a, b])
+    cols = np.concatenate([np.arange(n), b, a])
+    H = sp.csc_matrix((np.concatenate([diag, Hab, Hab]), (rows, cols)), shape=(n, n))
+    return np.asarray(g, dtype=np.float64), H
+
+
+def inverse_diagonal(H: Any, block: int = 512, dense: int = 2000) -> FloatArray:
+    """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n).
+
+    A dense inverse up to ``dense`` unknowns; above, one sparse LU factorisation
+    and solves for blocks of unit vectors (memory ``n * block``).
+    """
+    from scipy.sparse.linalg import splu
+
+    n = H.shape[0]
+    if n <= dense:
+        # faster than SuperLU's many-right-hand-side solves at this size
+        return np.asarray(np.diag(np.linalg.inv(H.toarray())), dtype=np.float64)
+    lu = splu(H.tocsc())
+    out = np.empty(n)
+    for start in range(0, n, block):
+        stop = min(n, start + block)
+        rhs = np.zeros((n, stop - start))
+        rhs[np.arange(start, stop), np.arange(stop - start)] = 1.0
+        sol = lu.solve(rhs)
+        out[start:stop] = sol[np.arange(start, stop), np.arange(stop - start)]
+    return out
+
+
 def solve_heights(
     bands: WallBands,
     a: IntArray,
@@ -167,7 +262,8 @@ def solve_heights(
     eps: float = 0.01,
     iters: int = 10,
     xtol: float = 1e-6,
-) -> FloatArray:
+    variance: bool = True,
+) -> tuple[FloatArray, FloatArray]:
     """Maximum-likelihood height changes of the ``free`` nodes from the wall bands.
 
     Newton's method with a backtracking line search on the sum over points of
@@ -175,16 +271,19 @@ def solve_heights(
     uniform on ``[-δ, δ]`` blurred by each point's noise, with ``eps`` uniform
     clutter (log-concave apart from the clutter, whose curvature is clipped).
     ``a, b`` (m,) are the end nodes of the walls; fixed nodes keep Δ = 0.
-    Returns Δ ``(n,)``, mm.
+
+    Returns
+    -------
+    x : (n,) float64 Δ, mm.
+    var : (n,) float64 each height's variance, mm²: the diagonal of the inverse
+        Hessian (observed information) at the optimum (NaN for fixed nodes; all NaN
+        without ``variance``).
     """
-    import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
 
     n = len(free)
-    m = len(a)
     ia, ib = a[bands.wall], b[bands.wall]
     span = 3.0 * delta
-    fa, fb = free[a], free[b]
     x = np.zeros(n)
 
     def evaluate(xv: FloatArray) -> tuple[float, FloatArray, FloatArray]:
@@ -194,19 +293,7 @@ def solve_heights(
 
     cur, d1, d2 = evaluate(x)
     for _ in range(iters):
-        d2 = np.maximum(d2, 0.0)
-        al, be, w = bands.alpha, bands.beta, bands.wall
-        g = -(np.bincount(ia, d1 * al, n) + np.bincount(ib, d1 * be, n))
-        g[~free] = 0.0
-        Haa = np.bincount(w, d2 * al**2, m) * fa
-        Hbb = np.bincount(w, d2 * be**2, m) * fb
-        Hab = np.bincount(w, d2 * al * be, m) * (fa & fb)
-        diag = np.asarray(np.bincount(a, Haa, n) + np.bincount(b, Hbb, n), dtype=np.float64)
-        # a whisper of damping; nodes without information (fixed ones) get a unit pivot
-        diag += 1e-6 * float(diag.max(initial=0.0)) + (diag <= 0)
-        rows = np.concatenate([np.arange(n), a, b])
-        cols = np.concatenate([np.arange(n), b, a])
-        H = sp.csc_matrix((np.concatenate([diag, Hab, Hab]), (rows, cols)), shape=(n, n))
+        g, H = _newton_system(bands, a, b, free, d1, d2)
         step = np.asarray(spsolve(H, g), dtype=np.float64)
         step[~free] = 0.0
         lam = 1.0
@@ -222,7 +309,11 @@ def solve_heights(
         cur, d1, d2 = new, nd1, nd2
         if lam * float(np.max(np.abs(step), initial=0.0)) < xtol or improved < 1e-12 * abs(cur):
             break
-    return x
+    if not variance:
+        return x, np.full(n, np.nan)
+    _, H = _newton_system(bands, a, b, free, d1, d2)
+    var = np.where(free, inverse_diagonal(H), np.nan)
+    return x, var
 
 
 def refine_heights(
@@ -240,7 +331,7 @@ def refine_heights(
     rounds: int = 2,
     min_walls: int = 2,
     max_missing: int = 0,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Joint maximum-likelihood node heights from the whole length of every wall (§2.1).
 
     Between found nodes v and w the wall is the ruled strip
@@ -272,6 +363,8 @@ def refine_heights(
     -------
     positions : (n, 3) float64 refined nodes (unchanged where not refined).
     dh : (n,) float64 height change along the hinge, mm (0 where not refined).
+    var : (n,) float64 variance of each refined height, mm² (:func:`solve_heights`;
+        NaN where not refined).
     """
     from scipy.spatial import cKDTree
 
@@ -284,17 +377,18 @@ def refine_heights(
     free = found & (n_used >= n_walls - max_missing) & (n_used >= min_walls)
     out = np.asarray(positions, dtype=np.float64).copy()
     dh = np.zeros(n)
+    var = np.full(n, np.nan)
     if not free.any():
-        return out, dh
+        return out, dh, var
     if tree is None:
         tree = cKDTree(points)
     a, b = Eu[:, 0], Eu[:, 1]
-    for _ in range(rounds):
+    for r in range(rounds):
         bands = wall_bands(
             points, tree, out[a], out[b], directions[a], directions[b],
             delta=delta, gap=r_in * length, plane_tol=plane_tol * length, floor=1e-4 * length,
         )  # fmt: skip
-        x = solve_heights(bands, a, b, free, delta=delta)
+        x, var = solve_heights(bands, a, b, free, delta=delta, variance=r == rounds - 1)
         out[free] += x[free, None] * directions[free]
         dh += x
-    return out, dh
+    return out, dh, var
