@@ -24,6 +24,7 @@ from solver.units import MM_PER_UNIT
 
 from .errors import RegistrationError
 from .tolerance import DEFAULT_TOLERANCE, parse_tolerance
+from .uncertainty import MAX_SIGMA_REL, check_max_sigma
 
 #: ``--units``: every unit of :mod:`solver.units`; ``analyze`` also detects mm, m or in.
 UNITS = list(MM_PER_UNIT)
@@ -103,6 +104,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "deviations of the paper's quad model, §6.2)",
     )
     a.add_argument(
+        "--max-node-sigma",
+        type=float,
+        default=MAX_SIGMA_REL,
+        metavar="REL",
+        help="found nodes whose largest standard deviation (from the wall fits' covariance) "
+        "exceeds REL times l are reported uncertain and left out of the statistics "
+        f"(default {MAX_SIGMA_REL:g})",
+    )
+    a.add_argument(
         "--max-points",
         type=int,
         default=2_000_000,
@@ -148,6 +158,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     from .report import dumps
 
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else parse_tolerance(args.tolerance)
+    check_max_sigma(args.max_node_sigma)
     check_out_dir(args.out, (args.scan, args.design))  # before the analysis runs
     try:
         rep = analyze(
@@ -161,6 +172,7 @@ def run_analyze(args: argparse.Namespace) -> int:
             estimate_scale=args.estimate_scale,
             max_points=args.max_points,
             tolerance=tolerance,
+            max_sigma_rel=args.max_node_sigma,
         )
     except RegistrationError as exc:
         if args.json:

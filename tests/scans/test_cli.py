@@ -237,3 +237,18 @@ def test_simulate_checks_outputs_before_reading_the_design(tmp_path, capsys):
     rc = fabkit_cli.main(["scan", "simulate", str(design), "-o", str(scan)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "is a directory" in err and str(scan) in err
+
+
+def test_max_node_sigma_reaches_the_analysis_and_bad_values_are_refused(
+    small_quad_stages, tmp_path, capsys, monkeypatch
+):
+    from scans.report import report
+
+    s = small_quad_stages
+    rep = report(s.loaded, s.registration, s.nodes, s.measured, tolerance=(1.0, 1.0))
+    seen = _cli_with_report(monkeypatch, rep)
+    rc, _ = _analyze_cli(tmp_path, "--max-node-sigma", "0.02")
+    assert rc == 0 and seen["max_sigma_rel"] == 0.02
+    (tmp_path / "x").mkdir()
+    rc, _ = _analyze_cli(tmp_path / "x", "--max-node-sigma", "0")
+    assert rc == 2 and "max_sigma_rel" in capsys.readouterr().err
