@@ -24,7 +24,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from solver import MeshError
+
 from .asbuilt import AsBuiltMetrics, measure
+from .errors import ScanError
 from .load import MAX_POINTS
 from .model import Surface, lattice_vectors, signed_distances
 from .register import Registration
@@ -142,11 +145,14 @@ def analyze(
         joint_heights=joint_heights,
         max_sigma_rel=max_sigma_rel,
     )
-    measured = measure(
-        loaded.model,
-        nodes.fit,
-        points=nodes.points,
-        metadata=loaded.as_built_metadata(),
-        seed=seed,
-    )
+    try:
+        measured = measure(
+            loaded.model,
+            nodes.fit,
+            points=nodes.points,
+            metadata=loaded.as_built_metadata(),
+            seed=seed,
+        )
+    except MeshError as exc:  # too few nodes to measure: name the scan
+        raise ScanError(f"{loaded.name}: {exc}") from None
     return report(loaded, reg, nodes, measured, seed=seed, tolerance=tol)

@@ -302,7 +302,13 @@ def measure(
     as_built = found_submesh(
         mesh, np.nan_to_num(built), np.where(found[:, None], dirs, N), use, metadata=metadata
     )
-    metrics = solver.check(as_built)
+    try:
+        metrics = solver.check(as_built)
+    except MeshError as exc:  # e.g. no interior star left: nothing to measure
+        raise MeshError(
+            f"the {int(use.sum())} of {len(use)} nodes found with certainty leave no mesh to "
+            f"measure ({exc}): the scan covers too little of the model or is too sparse"
+        ) from None
     E = mesh.edges
     # the statistics use every edge between two certain nodes (edges.measured counts them)
     ef: NDArray[np.bool_] = np.asarray(use[E].all(axis=1), dtype=bool)

@@ -52,3 +52,36 @@ def test_a_star_with_a_missing_neighbour_is_not_measured():
     assert not np.isin(nbrs[nbrs >= 0], verts).any()  # each of their stars uses it
     for u in verts:
         assert found[u] and found[built.stars[u][built.stars[u] >= 0]].all()
+
+
+def test_too_few_certain_nodes_is_one_clear_error(small_quad_stages, monkeypatch):
+    """Nodes found only along the boundary leave no interior star: one clear error with the
+    counts (not the solver's internal message alone), and analyze names the scan."""
+    import dataclasses
+
+    import scans.analysis
+    from scans.asbuilt import measure
+    from scans.errors import ScanError
+    from solver import MeshError
+
+    s = small_quad_stages
+    mesh = s.loaded.model.mesh
+    # the boundary and the ring next to it: faces, but no node with all its faces
+    E = mesh.edges
+    b = mesh.boundary_vertices
+    ring = b.copy()
+    ring[E[b[E[:, 0]], 1]] = True
+    ring[E[b[E[:, 1]], 0]] = True
+    fit = dataclasses.replace(s.nodes.fit, found=s.nodes.fit.found & ring)
+    with pytest.raises(MeshError, match=r"of 120 nodes found with certainty leave no mesh") as e:
+        measure(s.loaded.model, fit)
+    msg = str(e.value)
+
+    def too_few(*args, **kwargs):
+        raise MeshError(msg)
+
+    monkeypatch.setattr(scans.analysis, "measure", too_few)
+    path = s.loaded.name
+    with pytest.raises(ScanError) as e2:
+        scans.analysis.analyze(path, solver.demo_mesh(rows=12, cols=10), seeds=1, seed=0)
+    assert str(e2.value) == f"{path}: {msg}" and "\n" not in str(e2.value)
