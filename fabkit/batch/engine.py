@@ -230,8 +230,20 @@ def _distributed(
     }
     for fut in as_completed(list(futures), loop=client.loop):
         spec = futures.pop(fut)
+        result: Row | None = None
         if fut.status == "finished":
-            done(fut.result())
+            with contextlib.suppress(Exception):  # lost between the status and the fetch
+                result = fut.result()
+        if result is not None:
+            done(result)
+            continue
+        # a task writes its task.json before it returns: a result lost with its worker
+        # after the task had finished (Dask would compute it again) is read back from disk
+        row = completed_row(spec, out)
+        if row is not None:
+            log.info("task %s: result lost with its worker; read back from task.json", spec.id)
+            done(row)
+            fut.release()
             continue
         exc = fut.exception() if fut.status == "error" else None
         why = type(exc).__name__ if exc is not None else fut.status
