@@ -74,6 +74,9 @@ class DesignPart:
         return np.asarray(self.stations, dtype=np.float64) - 0.5 * (self.start + self.end)
 
 
+#: the DXF layers of the score lines fabkit writes (fabkit.dxf: folds by direction)
+SCORE_LAYERS = ("SCORE", "MOUNTAIN", "VALLEY")
+
 def _read_json(p: Path) -> Any:
     try:
         return json.loads(p.read_text(encoding="utf-8"))
@@ -109,6 +112,8 @@ def _read_sheet(p: Path) -> dict[str, Any]:
     except (OSError, ezdxf.DXFStructureError) as exc:
         raise FormatError(p, f"not a readable DXF file ({exc})") from None
     out: dict[str, Any] = {"outlines": [], "holes": [], "scores": [], "engrave": []}
+    # score lines: the hinge folds are on MOUNTAIN / VALLEY (their fold direction), strip
+    # ends and straight runs on SCORE
     for e in doc.modelspace():
         layer = str(e.dxf.layer).upper()
         t = e.dxftype()
@@ -116,7 +121,7 @@ def _read_sheet(p: Path) -> dict[str, Any]:
             out["outlines"].append(_flatten(e, step=0.1))
         elif layer == "CUT" and t == "CIRCLE":
             out["holes"].append((e.dxf.center.x, e.dxf.center.y, e.dxf.radius))
-        elif layer == "SCORE" and t == "LINE":
+        elif layer in SCORE_LAYERS and t == "LINE":
             out["scores"].append([(e.dxf.start.x, e.dxf.start.y), (e.dxf.end.x, e.dxf.end.y)])
         elif layer == "ENGRAVE" and t == "LWPOLYLINE":
             out["engrave"].append(_flatten(e, 0.01))
