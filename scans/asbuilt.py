@@ -177,6 +177,8 @@ class AsBuiltMetrics:
         nodes (``walls``) or the top nodes ``v + δ n(v)`` (``top``); NaN when missing.
     directions : (n, 3) float64 unit hinge directions (NaN when missing).
     found : (n,) bool
+    certain : (n,) bool found nodes that are not ``uncertain`` (the statistics' nodes;
+        :attr:`used`).
     as_built : CMesh, the faces whose nodes were all found (:func:`found_submesh`).
     metrics : ``solver.check`` of ``as_built`` (the definitions of ``fabkit check``).
     sphericity : summary of every measurable star (:func:`star_sphericity`).
@@ -210,6 +212,13 @@ class AsBuiltMetrics:
     measured: NDArray[np.bool_]
     distances: FloatArray = field(repr=False)
     edge_length: dict[str, Any] = field(default_factory=dict)
+    certain: NDArray[np.bool_] | None = None
+
+    @property
+    def used(self) -> NDArray[np.bool_]:
+        """(n,) bool the nodes the statistics use: found and not uncertain (``certain``;
+        ``found`` when the measurement gives no uncertainty)."""
+        return self.found if self.certain is None else self.certain
 
     @property
     def edge_dev_rel(self) -> FloatArray:
@@ -351,4 +360,5 @@ def measure(
         measured=ef,
         distances=dist,
         edge_length=edge_section,
+        certain=np.asarray(use, dtype=bool),
     )

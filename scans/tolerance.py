@@ -7,7 +7,8 @@ them into a verdict per item:
 
 * an **edge** fails when ``|l_e - l| / l > edge_rel`` (``l``: the as-built mean edge
   length, the report's ``edge_length.mean``; ``l_e`` the length between its two
-  recovered nodes). Every design edge whose two nodes were found is checked
+  recovered nodes). Every design edge whose two nodes were found (with certainty:
+  an ``uncertain`` node is not checked, as it is left out of the statistics) is checked
   (``found = 1`` in ``edges.csv``): the as-built mesh's edges and those whose
   faces were dropped for a missing node farther along;
 * a **star** fails when ``|d_v - mean d| / l > sphericity_rel`` (``d_v`` the
@@ -304,7 +305,7 @@ def evaluate(
     lengths = measured.lengths[ef]
     edge_dev = (lengths - l) / l
     # the same stars, in the same order, as measure's sphericity_rel
-    stars = measurable_stars(design, measured.found)
+    stars = measurable_stars(design, measured.used)
     sph = np.asarray(measured.sphericity_rel, dtype=np.float64)
     if len(sph) != len(stars):
         raise ScanError(
@@ -313,8 +314,9 @@ def evaluate(
     star_dev = sph - float(np.mean(sph)) if len(sph) else sph
     n = design.n_vertices
     edge_max, star_abs = _node_worst(n, E[ef], np.abs(edge_dev), stars, np.abs(star_dev))
-    # checked: found, with at least one checked edge or its star
-    nodes = np.flatnonzero(measured.found & (np.isfinite(edge_max) | np.isfinite(star_abs)))
+    # checked: found with certainty (an uncertain node is unchecked, as in the statistics),
+    # with at least one checked edge or its star
+    nodes = np.flatnonzero(measured.used & (np.isfinite(edge_max) | np.isfinite(star_abs)))
     ratio = np.fmax(edge_max[nodes] / e_tol, star_abs[nodes] / s_tol)
     # the verdict from the comparisons themselves (a ratio can round to 1.0)
     fail = np.zeros(n, dtype=bool)

@@ -77,6 +77,7 @@ class DesignPart:
 #: the DXF layers of the score lines fabkit writes (fabkit.dxf: folds by direction)
 SCORE_LAYERS = ("SCORE", "MOUNTAIN", "VALLEY")
 
+
 def _read_json(p: Path) -> Any:
     try:
         return json.loads(p.read_text(encoding="utf-8"))
