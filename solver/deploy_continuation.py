@@ -57,7 +57,11 @@ MAX_ITER = 12
 
 @dataclass(frozen=True, eq=False)
 class TwistTarget(Term):
-    """E_twist (§2.1) with explicit targets: ``|n(v) - n(w)|^2 - values[e]`` per edge."""
+    """E_twist (§2.1) with explicit targets: ``|n(v) - n(w)|^2 - values[e]`` per edge.
+
+    ``values`` is one number a edge, or one number for all (the uniform twist level of a
+    quad C-mesh, Prop. 3.2; hex meshes need not have one).
+    """
 
     values: Any = None
     constraint = True
@@ -68,8 +72,10 @@ class TwistTarget(Term):
     def bind(self, ctx: Context) -> Residual:
         E = ctx.mesh.edges
         t = np.asarray(self.values, dtype=np.float64).reshape(-1)
+        if t.shape == (1,):  # one level for every edge (a quad C-mesh's uniform twist)
+            t = np.full(len(E), t[0])
         if t.shape != (len(E),) or not np.all(np.isfinite(t)):
-            raise SolverError(f"{self.name}: `values` must be {len(E)} finite numbers")
+            raise SolverError(f"{self.name}: `values` must be {len(E)} finite numbers or one")
         iN = ctx.vars.index("N")
         vars_ = ctx.vars
         cols = np.ascontiguousarray(np.concatenate([iN[E[:, 0]], iN[E[:, 1]]], axis=1))

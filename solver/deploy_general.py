@@ -13,8 +13,8 @@ Two phases, each a sequence of Levenberg-Marquardt solves at fixed l and R
    other terms of Eq. (2) are fixed by l and gamma). E_twist with the uniform target
    ``|n(v) - n(w)|^2 = l^2/R^2 + u^2 (|n_1(v) - n_1(w)|^2 - l^2/R^2)`` drives the twist to
    ``u`` times its deployed value, u = (t - t_flat) / (1 - t_flat); it is held as a
-   constraint (:class:`TwistLevel`). The family of C-meshes with one twist level is
-   large (the Cauchy data are free functions, §3.1), so E_stiff to the previous frame
+   constraint (:class:`solver.deploy_continuation.TwistTarget`). The family of C-meshes
+   with one twist level is large (the Cauchy data are free functions, §3.1), so E_stiff to the previous frame
    (weight decaying to 0: the converged frame meets the constraints exactly) picks the
    frame whose vertex stars changed least. At u = 0 the squared target is degenerate,
    so the twist-free frame is solved with the vector form of Eq. (2),
@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .collapse import Deployable, DeploymentError, collapse_deployable, fold_parallel
+from .deploy_continuation import TwistTarget
 from .deploy_exact import kabsch
 from .energies import CAngle, CLen, CNorm, Context, Residual, Schedule, Term, link_pairs
 from .errors import SolverError
@@ -81,37 +82,6 @@ _EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
 
 
 # ------------------------------------------------------------------ terms
-@dataclass(frozen=True, eq=False)
-class TwistLevel(Term):
-    """E_twist (§2.1) with given targets: ``|n(v) - n(w)|^2 - level[e]`` per edge.
-
-    ``level`` is one number (the uniform twist of a quad C-mesh, Prop. 3.2) or one per
-    edge (hex meshes, whose twist need not be uniform).
-    """
-
-    level: Any = 0.0
-    constraint = True
-
-    def default_name(self) -> str:
-        return "twist_level"
-
-    def bind(self, ctx: Context) -> Residual:
-        E = ctx.mesh.edges
-        level = np.broadcast_to(np.asarray(self.level, dtype=np.float64), (len(E),)).copy()
-        if not (np.all(np.isfinite(level)) and np.all(level >= 0)):
-            raise SolverError(f"{self.name}: `level` must be finite numbers >= 0")
-        iN = ctx.vars.index("N")
-        vars_ = ctx.vars
-        cols = np.ascontiguousarray(np.concatenate([iN[E[:, 0]], iN[E[:, 1]]], axis=1))
-
-        def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-            N = vars_.get(x, "N")
-            d = N[E[:, 0]] - N[E[:, 1]]
-            return np.einsum("ij,ij->i", d, d) - level, np.concatenate([2 * d, -2 * d], axis=1)
-
-        return self._residual(cols, evaluate)
-
-
 @dataclass(frozen=True, eq=False)
 class TwistFree(Term):
     """Zero twist, Eq. (2) as a vector: ``(n(v) - n(w)) x (v - w) = 0`` per edge (3 rows)."""
@@ -316,7 +286,7 @@ def _twist_terms(level_1: FloatArray, floor: FloatArray) -> Any:
         stiff = Stiff(Schedule(STIFF_WEIGHT, 0.0, STIFF_ITERATIONS), target=prev)
         if u <= 0.0:
             return [TwistFree(), stiff]
-        return [TwistLevel(level=floor + u * u * (level_1 - floor)), stiff]
+        return [TwistTarget(values=floor + u * u * (level_1 - floor)), stiff]
 
     return terms_at
 

@@ -8,8 +8,9 @@ import pytest
 import solver
 from solver import CMesh
 from solver.deploy import DeploymentError, deployment_path
+from solver.deploy_continuation import TwistTarget
 from solver.deploy_exact import kabsch
-from solver.deploy_general import LinkTarget, TwistFree, TwistLevel, link_distances2
+from solver.deploy_general import LinkTarget, TwistFree, link_distances2
 from solver.energies import link_pairs
 from solver.geometry import edge_lengths
 from solver.kinematics import hinge_angles, strip_neighbours
@@ -68,7 +69,7 @@ def test_jacobians_of_the_deployment_terms() -> None:
     m = m.with_vertices(m.vertices + rng.normal(size=m.vertices.shape))
     m = m.with_normals(np.asarray(m.normals) + 0.05 * rng.normal(size=m.vertices.shape))
     targets = link_distances2(m) * (1 + 0.1 * rng.random(len(link_pairs(m))))
-    terms = [TwistFree(), TwistLevel(level=0.01), LinkTarget(1.0, values=targets)]
+    terms = [TwistFree(), TwistTarget(values=0.01), LinkTarget(1.0, values=targets)]
     _fd_check(build_problem(m, terms))
 
 
