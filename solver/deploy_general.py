@@ -14,10 +14,11 @@ Two phases, each a sequence of Levenberg-Marquardt solves at fixed l and R
    ``|n(v) - n(w)|^2 = l^2/R^2 + u^2 (|n_1(v) - n_1(w)|^2 - l^2/R^2)`` drives the twist to
    ``u`` times its deployed value, u = (t - t_flat) / (1 - t_flat); it is held as a
    constraint (:class:`solver.deploy_continuation.TwistTarget`). The family of C-meshes
-   with one twist level is large (the Cauchy data are free functions, §3.1), so E_stiff to the previous frame
-   (weight decaying to 0: the converged frame meets the constraints exactly) picks the
-   frame whose vertex stars changed least. At u = 0 the squared target is degenerate,
-   so the twist-free frame is solved with the vector form of Eq. (2),
+   with one twist level is large (the Cauchy data are free functions, §3.1), so E_stiff
+   to the previous frame (weight decaying to 0: the converged frame meets the
+   constraints exactly) picks the frame whose vertex stars changed least. At u = 0
+   the squared target is degenerate, so the twist-free frame is solved with the
+   vector form of Eq. (2),
    ``(n(v) - n(w)) x (v - w) = 0`` (:class:`TwistFree`): the flat rhombic grid of a
    K-net (Fig. 4, left) or the net of normals on the sphere of radius R of an offset.
 2. **Folding** (t from ``t_flat`` to 0), at zero twist: the strips are rigid and
