@@ -17,7 +17,13 @@ fractions compare the design with the scan both ways (issue #17, item 5):
   missing wall (at most one wall per such hole), so the status needs at least
   :data:`MIN_WALLS` missing walls.
 * ``scan_off_design``: the fraction of the scan's points (after the density
-  filter) farther than :data:`OFF_DISTANCE` ``* l`` from every design wall.
+  filter) farther than :data:`OFF_DISTANCE` ``* l`` from every design wall *and*
+  on a surface: their :data:`NEIGHBOURS` nearest off-design neighbours lie in a
+  plane (the smallest principal variance below :data:`PLANAR` times the middle
+  one), as the walls of another design do. Clutter that survives the density
+  filter (isolated points, blobs of other objects) is not a wall and does not
+  count: at 30 % clutter with clumps a correct scan read 10-20 % off the design
+  without this test.
 
 ``warn`` and ``limit`` are the thresholds (:data:`WARN`, :data:`LIMIT`, chosen
 from the measurements in ``docs/scans.md``): above ``warn`` the report warns,
@@ -56,6 +62,12 @@ SUPPORT_MAX = 0.15
 MAX_POINTS = 200_000
 #: ... and about this many of them for ``scan_off_design`` (a fraction: +-0.5 % at 10 %).
 OFF_POINTS = 50_000
+#: An off-design point counts when its nearest off-design neighbours (this many) ...
+NEIGHBOURS = 12
+#: ... lie in a plane: smallest principal variance <= this times the middle one (walls
+#: with noise 0.0025 l and plates 0.01 l thick: below 0.01; blobs and uniform clutter:
+#: about 0.3-1).
+PLANAR = 0.05
 #: ``status`` is ``"mismatch"`` by ``design_unsupported`` only when at least this many
 #: walls are missing: a hole the size of one wall, centred on it, looks like a missing
 #: wall, and on a small model (the 4 x 4 K-net: 24 walls) three such holes are 15 %.
@@ -167,6 +179,23 @@ def _spacing(Q: FloatArray, tree: Any) -> float:
     return float(np.median(d[:, 1]))
 
 
+def on_surface(P: FloatArray) -> NDArray[np.bool_]:
+    """(m,) bool which of the points ``P`` lie on a surface among themselves: the
+    :data:`NEIGHBOURS` nearest (with the point) have their smallest principal variance
+    at most :data:`PLANAR` times the middle one."""
+    from scipy.spatial import cKDTree
+
+    P = np.asarray(P, dtype=np.float64)
+    k = NEIGHBOURS
+    if len(P) <= k:
+        return np.zeros(len(P), dtype=bool)
+    _, idx = cKDTree(P).query(P, k=k)
+    X = P[idx] - P[idx].mean(axis=1, keepdims=True)
+    C = np.einsum("mki,mkj->mij", X, X) / k
+    ev = np.linalg.eigvalsh(C)  # ascending
+    return np.asarray(ev[:, 0] <= PLANAR * ev[:, 1], dtype=bool)
+
+
 def mismatch(
     model: StripModel,
     points: FloatArray,
@@ -213,7 +242,7 @@ def mismatch(
     dd, _ = cKDTree(D).query(S, distance_upper_bound=off)
     return Mismatch(
         design_unsupported=len(unsupported) / n_cov if n_cov else 0.0,
-        scan_off_design=float(np.mean(~np.isfinite(dd))),
+        scan_off_design=float(np.sum(on_surface(S[~np.isfinite(dd)]))) / max(1, len(S)),
         walls_unsupported=unsupported,
         walls_covered=n_cov,
         support_radius=radius,

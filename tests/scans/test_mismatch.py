@@ -109,3 +109,26 @@ def test_the_report_dict_holds_the_contract_keys():
     assert {"design_unsupported", "scan_off_design", "warn", "limit"} <= set(d)
     assert d["warn"] == list(WARN) and d["limit"] == list(LIMIT)
     assert all(w < lim for w, lim in zip(WARN, LIMIT, strict=True))
+
+
+def test_clutter_off_the_walls_is_not_another_design():
+    """30 % clutter (2/3 uniform in the padded box, 1/3 in blobs of other objects) lies
+    off the design but on no surface: it does not count (a correct scan stays unflagged),
+    while the same number of raw off-design points would be far above the limit."""
+    from scans.mismatch import OFF_DISTANCE
+
+    q = _quad()
+    model = strip_model(q)
+    D, _, _ = grid_walls(q, model.length / 25, delta=model.delta, normals=model.normals)
+    P = _in_design_frame(simulate(q, seed=11, points=35_000, outliers=0.0))
+    rng = np.random.default_rng(11)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    pad = 0.15 * (hi - lo)
+    uniform = rng.uniform(lo - pad, hi + pad, size=(10_000, 3))
+    centres = rng.uniform(lo - pad, hi + pad, size=(5, 3))
+    blobs = centres[:, None, :] + rng.normal(scale=0.3 * model.length, size=(5, 1000, 3))
+    Q = np.concatenate([P, uniform, blobs.reshape(-1, 3)])
+    raw = cKDTree(D).query(Q, distance_upper_bound=OFF_DISTANCE * model.length)[0]
+    assert np.mean(~np.isfinite(raw)) > 2 * LIMIT[1]  # the old count flagged it
+    mm = mismatch(model, Q, tau=0.05 * model.length, design_points=D)
+    assert not mm.mismatched and mm.scan_off_design <= WARN[1], mm.message()
