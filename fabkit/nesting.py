@@ -139,6 +139,12 @@ _Box = tuple[Part, float, float, float, float, float]
 _Item = tuple[float, float, list[tuple[Part, float, float, float]]]
 
 
+def check_time_limit(time_limit: float) -> None:
+    """FabricationError unless ``time_limit`` (the nesting budget, s) is finite and >= 0."""
+    if not (time_limit >= 0 and math.isfinite(time_limit)):
+        raise FabricationError(f"nesting time must be a number of seconds >= 0, got {time_limit}")
+
+
 def parse_sheet(text: str) -> tuple[float, float]:
     """``"600x400"`` -> (600.0, 400.0) (mm)."""
     parts = text.lower().replace("×", "x").split("x")
@@ -473,8 +479,7 @@ def place(
         raise FabricationError(
             f"nesting engine must be one of {', '.join(ENGINES)}, got {engine!r}"
         )
-    if not (time_limit >= 0 and math.isfinite(time_limit)):
-        raise FabricationError(f"nesting time must be a number of seconds >= 0, got {time_limit}")
+    check_time_limit(time_limit)
     SW, SH = sheet
     W, H = SW - 2 * spacing, SH - 2 * spacing
     t0 = time.perf_counter()

@@ -22,7 +22,7 @@ from solver.command import add_quiet, check_out_dir, check_out_file
 from solver.io import OutputError, refuse_inputs
 from solver.units import MM_PER_UNIT
 
-from .errors import RegistrationError
+from .errors import RegistrationError, ScanError
 from .tolerance import DEFAULT_TOLERANCE, parse_tolerance
 from .uncertainty import MAX_SIGMA_REL, check_max_sigma
 
@@ -158,7 +158,12 @@ def run_analyze(args: argparse.Namespace) -> int:
     from .report import dumps
 
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else parse_tolerance(args.tolerance)
-    check_max_sigma(args.max_node_sigma)
+    try:
+        check_max_sigma(args.max_node_sigma)
+    except ScanError:
+        raise ScanError(
+            f"--max-node-sigma must be a positive number, got {args.max_node_sigma!r}"
+        ) from None
     check_out_dir(args.out, (args.scan, args.design))  # before the analysis runs
     try:
         rep = analyze(

@@ -39,7 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_out_file(args.output, (args.input,))
-    mesh_format(args.output)
+    if mesh_format(args.output) != "obj" and args.triangulate:
+        raise solver.FormatError(args.output, "--triangulate is for OBJ output only")
     mesh = solver.read(args.input)
     if mesh.normals is None and not args.no_estimate:
         from solver.geometry import estimate_normals

@@ -147,10 +147,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """``fabkit export strips``: the strip pipeline, then every file into ``--out``."""
     from ..dxf import parse_colors
-    from ..nesting import parse_sheet
+    from ..nesting import check_time_limit, parse_sheet
     from ..strip_export import export_strips
 
     check_out_dir(args.out, (args.mesh,))  # before any work
+    check_time_limit(args.nest_time)
     sheet = parse_sheet(args.sheet)
     colors = parse_colors(args.colors)
     opt = options_from(args)

@@ -162,3 +162,12 @@ def test_demo_writes_everything(tmp_path: Path, capsys: pytest.CaptureFixture[st
     # the files read back to the same mesh
     m = solver.read(out / "demo.ply")
     assert np.max(np.abs(m.vertices - solver.demo_mesh().vertices)) <= 1e-12
+
+
+def test_triangulate_is_refused_for_other_formats(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = solver.write(solver.knet(4, 4), tmp_path / "d.cmesh.json")
+    code, _, err = run(["convert", str(src), str(tmp_path / "t.ply"), "--triangulate"], capsys)
+    assert code == 2 and "OBJ output only" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "t.ply").exists()

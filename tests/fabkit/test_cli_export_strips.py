@@ -283,3 +283,19 @@ def test_spyrrow_export_is_byte_identical_on_rerun(diag_export: Path) -> None:
     assert main(["export", "strips", str(mesh), "-o", str(again), "-q"]) == 0
     for f in sorted((diag_export / "out").iterdir()):
         assert (again / f.name).read_bytes() == f.read_bytes(), f.name
+
+
+def test_a_bad_nesting_time_is_refused_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = solver.write(solver.demo_mesh(), tmp_path / "d.cmesh.json")
+
+    def never(*_: object) -> None:
+        raise AssertionError("the mesh was read before the options were checked")
+
+    monkeypatch.setattr(solver, "read", never)
+    out = tmp_path / "out"
+    code = main(["export", "strips", str(src), "--out", str(out), "--nest-time", "-1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("error: nesting time") and len(err.splitlines()) == 1
+    assert not out.exists()

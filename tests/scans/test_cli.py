@@ -251,4 +251,4 @@ def test_max_node_sigma_reaches_the_analysis_and_bad_values_are_refused(
     assert rc == 0 and seen["max_sigma_rel"] == 0.02
     (tmp_path / "x").mkdir()
     rc, _ = _analyze_cli(tmp_path / "x", "--max-node-sigma", "0")
-    assert rc == 2 and "max_sigma_rel" in capsys.readouterr().err
+    assert rc == 2 and "--max-node-sigma" in capsys.readouterr().err
