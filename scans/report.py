@@ -14,7 +14,6 @@ The page itself (tables, pictures, the inline table sorter) is
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -26,7 +25,7 @@ from numpy.typing import NDArray
 
 import solver
 from solver import CMesh
-from solver.io import OutputError, OutputFolder, atomic_write
+from solver.io import OutputError, OutputFolder, atomic_write, dumps_strict
 
 from .asbuilt import AsBuiltMetrics
 from .nodes import NodeFit
@@ -203,22 +202,9 @@ def csv_units(tables: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, st
     return {f: {c: column_unit(c) for c in (rows[0] if rows else {})} for f, rows in tables.items()}
 
 
-def clean_json(x: Any) -> Any:
-    """NaN/inf become null so the file is strict JSON."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: clean_json(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [clean_json(v) for v in x]
-    if isinstance(x, np.generic):
-        return clean_json(x.item())
-    return x
-
-
 def dumps(report: dict[str, Any]) -> str:
     """``report.json``'s text: strict JSON (NaN as null), indented, with a final newline."""
-    return json.dumps(clean_json(report), indent=2, allow_nan=False) + "\n"
+    return dumps_strict(report) + "\n"
 
 
 def _cell(v: Any) -> Any:

@@ -25,7 +25,7 @@ from solver import CMesh
 from solver.geometry import edge_lengths, procrustes, sphericity
 
 from ..asbuilt import found_submesh, measurable_stars, star_sphericity
-from ..sections import edge_rows
+from ..sections import edge_rows, stats
 from .board import BoardSpec
 from .bundle import Adjustment
 from .errors import PhotoError
@@ -130,16 +130,6 @@ REPORT_FORMAT = "fabkit-photo-nodes-report"
 
 #: Monte Carlo samples for the metric uncertainties.
 MC_SAMPLES = 64
-
-
-def _stats(x: FloatArray) -> dict[str, float]:
-    if len(x) == 0:
-        return {"mean": math.nan, "rms": math.nan, "max": math.nan}
-    return {
-        "mean": float(np.mean(x)),
-        "rms": float(np.sqrt(np.mean(x**2))),
-        "max": float(np.max(np.abs(x))),
-    }
 
 
 def metric_uncertainty(
@@ -457,8 +447,8 @@ def _report(**k: Any) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[s
             "max_sigma": k["sig_max"],
             "heights": "markers",
             "confidence": {"mean": float(conf[found].mean()), "min": float(conf[found].min())},
-            "displacement": _stats(disp_len[found]),
-            "displacement_normal": _stats(disp_n[found]),
+            "displacement": stats(disp_len[found]),
+            "displacement_normal": stats(disp_n[found]),
             "sigma": {
                 "mean": float(sigf.mean()),
                 "rms": float(np.sqrt(np.mean(sigf**2))),
@@ -478,7 +468,7 @@ def _report(**k: Any) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[s
         "radius": s["radius"],
         "edges": {"measured": int(ef.sum()), "total": int(len(E))},
         "comparison": {
-            "edge_dev_rel": _stats(dev[ef]),
+            "edge_dev_rel": stats(dev[ef]),
             "design": {key: dm[key] for key in ("edge_length", "sphericity", "angle", "radius")},
         },
         "distance": {

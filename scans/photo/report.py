@@ -12,7 +12,6 @@ import base64
 import csv
 import html
 import io
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -23,6 +22,7 @@ import numpy as np
 
 from solver.io import OutputFolder, cmesh_json
 
+from ..report import dumps
 from .errors import PhotoError
 
 if TYPE_CHECKING:
@@ -31,25 +31,6 @@ if TYPE_CHECKING:
 
 NODES_FILES = r"^(report\.json|report\.html|nodes\.csv|edges\.csv|as_built\.cmesh\.json)$"
 STRIPS_FILES = r"^(strips_report\.json|strips_report\.html|hinges\.csv)$"
-
-
-def clean_json(x: Any) -> Any:
-    """NaN and infinity become null, numpy scalars Python numbers (strict JSON)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: clean_json(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [clean_json(v) for v in x]
-    if isinstance(x, np.generic):
-        return clean_json(x.item())
-    if isinstance(x, np.ndarray):
-        return clean_json(x.tolist())
-    return x
-
-
-def dumps(doc: dict[str, Any]) -> str:
-    return json.dumps(clean_json(doc), indent=2, allow_nan=False) + "\n"
 
 
 def csv_text(rows: Sequence[dict[str, Any]]) -> str:
