@@ -28,11 +28,13 @@ The figures depend on what else the machine runs: report the load with them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,15 +116,11 @@ def _burn(i: int) -> int:
     return x + i
 
 
-def machine_speedup(workers: int, n: int = 16) -> float:
-    """What the machine gives right now: pure-Python tasks, serial time / LocalCluster time
-    (near ``workers`` on free cores, near 1 when other jobs hold them)."""
+@contextlib.contextmanager
+def _client(workers: int) -> Iterator[Any]:
+    """A Client of a fresh LocalCluster of ``workers`` single-threaded processes."""
     from distributed import Client, LocalCluster
 
-    t = time.perf_counter()
-    for i in range(n):
-        _burn(i)
-    serial = time.perf_counter() - t
     with (
         LocalCluster(
             n_workers=workers,
@@ -132,6 +130,17 @@ def machine_speedup(workers: int, n: int = 16) -> float:
         ) as c,
         Client(c, set_as_default=False) as client,
     ):
+        yield client
+
+
+def machine_speedup(workers: int, n: int = 16) -> float:
+    """What the machine gives right now: pure-Python tasks, serial time / LocalCluster time
+    (near ``workers`` on free cores, near 1 when other jobs hold them)."""
+    t = time.perf_counter()
+    for i in range(n):
+        _burn(i)
+    serial = time.perf_counter() - t
+    with _client(workers) as client:
         client.submit(_burn, -1).result()
         t = time.perf_counter()
         client.gather(client.map(_burn, range(n)))
@@ -140,17 +149,9 @@ def machine_speedup(workers: int, n: int = 16) -> float:
 
 def empty_task_round_trip(workers: int, n: int = 400) -> float:
     """Seconds per empty task through submit + as_completed on a fresh LocalCluster."""
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
 
-    with (
-        LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            dashboard_address=None,
-            silence_logs=logging.WARNING,
-        ) as c,
-        Client(c, set_as_default=False) as client,
-    ):
+    with _client(workers) as client:
         client.submit(_nothing, -1).result()
         t = time.perf_counter()
         futures = [client.submit(_nothing, i, pure=False) for i in range(n)]
