@@ -5,7 +5,9 @@ each perturbed, solved back into a C-mesh (§2.1), checked and cut into strips
 (§2.2): tasks of about a second. The same batch runs serially and on a
 LocalCluster of ``--workers`` single-threaded processes; the benchmark reports
 
-* the LocalCluster start-up time (the cluster is started by ``fabkit.batch.run``),
+* the LocalCluster start-up time (the cluster is started by ``fabkit.batch.run``; it
+  includes the workers' imports of the stages' modules, which the serial engine does in
+  its own process before its clock starts: both engines are timed warm),
 * the speed-up of the cluster run over the serial one (start-up excluded, and included),
 * whether both give identical rows (every column but time, worker, attempts) and
   identical output bytes (every task file but ``task.json``, which records times),
@@ -118,10 +120,15 @@ def _burn(i: int) -> int:
 
 @contextlib.contextmanager
 def _client(workers: int) -> Iterator[Any]:
-    """A Client of a fresh LocalCluster of ``workers`` single-threaded processes."""
+    """A Client of a fresh LocalCluster of ``workers`` single-threaded processes, with the
+    settings of the clusters ``fabkit.batch`` starts (no profiler, a slow tick)."""
+    import dask
     from distributed import Client, LocalCluster
 
+    from fabkit.batch.engine import CLUSTER_CONFIG
+
     with (
+        dask.config.set(CLUSTER_CONFIG),
         LocalCluster(
             n_workers=workers,
             threads_per_worker=1,

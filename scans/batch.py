@@ -144,6 +144,12 @@ def analyze_stage(
     }
 
 
+# what each stage imports when it runs; fabkit's batch engine imports these on every worker
+# at start-up so that no task pays them (open3d alone takes about 1 s)
+simulate_stage.batch_imports = ("scans.simulate",)  # type: ignore[attr-defined]
+analyze_stage.batch_imports = ("scans.analysis", "open3d")  # type: ignore[attr-defined]
+
+
 def stages() -> Mapping[str, Callable[..., Mapping[str, Any]]]:
     """The stages ``scans`` adds to ``fabkit batch`` (entry point ``fabkit.batch_stages``)."""
     return {"simulate": simulate_stage, "analyze": analyze_stage}

@@ -13,6 +13,7 @@ only the rest. Progress (done, failed, running, ETA) goes to stderr.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
 import os
 import time
@@ -26,6 +27,7 @@ from solver.io import refuse_inputs, write_json
 from solver.progress import enabled as progress_enabled
 
 from .errors import BatchError
+from .registry import get_stage
 from .spec import FORMAT, VERSION, Plan, TaskSpec, load
 from .table import BATCH_JSON, RESULTS_CSV, RESULTS_PARQUET, SUMMARY_PNG, write_results
 from .task import completed_row, failed_row, run_task
@@ -36,9 +38,18 @@ log = logging.getLogger(__name__)
 #: each worker holds one task at a time (no queue to lose with it); worker processes start
 #: with one math-library thread, and without Dask's MALLOC_TRIM_THRESHOLD_, whose constant
 #: threshold slows the many small allocations of a strip export (glibc's is adaptive)
+#: and without the background work that serves only a dashboard (none is started): the
+#: statistical profiler sampling the task's stack every 10 ms, the event-loop tick every
+#: 20 ms, the system monitor every 0.5 s. Idle, these took 8-10 % of one core on 2 workers
+#: (scheduler and nannies 3.9 %, each worker 3.0-3.3 %); with the settings below 1.6 %
+#: (0.8 %, 0.4 % each), which a task gets back.
 CLUSTER_CONFIG: dict[str, Any] = {
     "distributed.scheduler.allowed-failures": 1,
     "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "500ms",
     "distributed.nanny.pre-spawn-environ": {
         "OMP_NUM_THREADS": 1,
         "MKL_NUM_THREADS": 1,
@@ -113,8 +124,13 @@ def _check_scheduler(scheduler: str) -> None:
 
 
 @contextlib.contextmanager
-def _local_client(workers: int | None) -> Iterator[tuple[Any, float]]:
-    """A LocalCluster of single-threaded worker processes and its client; yields (client, s)."""
+def _local_client(
+    workers: int | None, modules: tuple[str, ...] = ()
+) -> Iterator[tuple[Any, float]]:
+    """A LocalCluster of single-threaded worker processes and its client; yields (client, s).
+
+    Every worker imports ``modules`` (:func:`warm`) before the clock of the batch starts.
+    """
     import dask
     from distributed import Client, LocalCluster
 
@@ -131,8 +147,8 @@ def _local_client(workers: int | None) -> Iterator[tuple[Any, float]]:
     try:
         client = Client(cluster, set_as_default=False)
         try:
-            # the workers import the task module now, so start-up is not billed to a task
-            client.run(_warm)
+            # the workers import the stages' modules now, so start-up is not billed to a task
+            client.run(warm, modules)
             yield client, time.perf_counter() - t
         finally:
             client.close()
@@ -140,8 +156,40 @@ def _local_client(workers: int | None) -> Iterator[tuple[Any, float]]:
         cluster.close()
 
 
-def _warm() -> None:
+def warm(modules: tuple[str, ...] = ()) -> float:
+    """Import the task module and ``modules`` in this process; the seconds it took.
+
+    Run on every worker of a LocalCluster as part of its start-up, and in this
+    process before a serial batch, so that neither engine bills the imports of
+    its first task (about 1 s for a strip export: matplotlib, ezdxf, shapely) to
+    the batch's wall time. A module that fails to import is left to the task,
+    which reports the error in its row.
+    """
+    t = time.perf_counter()
     import fabkit.batch.task  # noqa: F401
+
+    if any(m == "matplotlib" or m.startswith("matplotlib.") for m in modules):
+        import matplotlib
+
+        matplotlib.use("Agg")  # every picture of fabkit is rendered off-screen
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # the task that needs it says why, in its row
+            log.debug("warm-up: %s did not import (%s)", name, exc)
+    return time.perf_counter() - t
+
+
+def stage_modules(plan: Plan) -> tuple[str, ...]:
+    """The modules the plan's stages use: each stage function's module and its
+    ``batch_imports`` (the heavy libraries it imports when it runs), in order."""
+    found: dict[str, None] = {}
+    for call in plan.stages:
+        info = get_stage(call.name)
+        found.setdefault(info.func.__module__, None)
+        for name in getattr(info.func, "batch_imports", ()):
+            found.setdefault(str(name), None)
+    return tuple(found)
 
 
 def _connect(address: str, timeout: float) -> Any:
@@ -296,10 +344,12 @@ def run(
     if client is not None:
         return _execute(plan, out_dir, client, "client", str(client.scheduler.address), None)
     _check_scheduler(scheduler)
+    modules = stage_modules(plan)
     if scheduler == "serial":
+        log.info("imports of the stages: %.2f s", warm(modules))
         return _execute(plan, out_dir, None, "serial", None, None)
     if scheduler == "local":
-        with _local_client(workers) as (local, start):
+        with _local_client(workers, modules) as (local, start):
             log.info("LocalCluster: %d workers up in %.2f s", _threads(local), start)
             return _execute(plan, out_dir, local, "local", None, start)
     remote = _connect(scheduler, connect_timeout)

@@ -244,6 +244,17 @@ def design(
 
 design.batch_source = True  # type: ignore[attr-defined]
 
+# The heavy libraries a stage imports when it runs, imported by the batch engine on every
+# worker at start-up (fabkit.batch.engine.warm) so that no task pays them
+strips.batch_imports = (  # type: ignore[attr-defined]
+    "fabkit.strip_export", "fabkit.nesting", "matplotlib.pyplot", "mpl_toolkits.mplot3d",
+    "ezdxf", "shapely",
+)  # fmt: skip
+panels.batch_imports = (  # type: ignore[attr-defined]
+    "fabkit.panel_cad", "fabkit.panel_solids", "OCP.BRepPrimAPI", "OCP.STEPCAFControl",
+    "matplotlib.pyplot", "ezdxf", "shapely",
+)  # fmt: skip
+
 
 def deploy(
     ctx: TaskContext,

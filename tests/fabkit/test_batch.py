@@ -288,3 +288,31 @@ def test_the_demo_stage(tmp_path: Path) -> None:
     worst = float(lines[1].split("max rel. error ")[1].split(";")[0])
     assert worst < 1e-12  # the offset K-net's radius in closed form (Thm 3.1)
     assert (tmp_path / "batch" / "results.parquet").is_file()
+
+
+def _worker_state() -> tuple[Any, Any, bool]:
+    import dask
+
+    return (
+        dask.config.get("distributed.worker.profile.enabled"),
+        dask.config.get("distributed.admin.tick.interval"),
+        "ezdxf" in sys.modules and "fabkit.strip_export" in sys.modules,
+    )
+
+
+def test_the_local_cluster_workers_are_warm_and_without_the_dashboard_background(
+    tmp_path: Path,
+) -> None:
+    from fabkit.batch.engine import _local_client, stage_modules, warm
+
+    plan = load(write(tmp_path, SWEEP))
+    modules = stage_modules(plan)
+    # the stage functions' module first, then what the strips stage imports when it runs
+    assert modules[0] == "fabkit.batch.stages"
+    assert {"fabkit.strip_export", "matplotlib.pyplot", "ezdxf", "shapely"} <= set(modules)
+    assert warm(("no_such_module_for_fabkit",)) >= 0.0  # a missing module is left to the task
+    with _local_client(2, modules) as (client, start):
+        assert start > 0
+        states = list(client.run(_worker_state).values())
+    # no statistical profiler, a slow event-loop tick, the strips' libraries imported
+    assert states == [(False, "1s", True)] * 2
