@@ -52,7 +52,7 @@ from .energies import CAngle, CLen, CNorm, Context, Residual, Schedule, Term, li
 from .errors import SolverError
 from .geometry import normalize
 from .kinematics import hinge_angles, strip_neighbours
-from .lm import solve
+from .lm import SolveCache, solve
 from .mesh import CMesh
 from .progress import progress
 
@@ -193,6 +193,8 @@ class _Follower:
         self.iterations = 0
         self.time_s = 0.0
         self.why = ""
+        # one pattern per phase: its normal equations and symbolic analysis are kept
+        self.cache = SolveCache()
         classes = np.unique(dep.lengths, return_inverse=True)
         self.fix_length: float | list[float] = (
             dep.edge_length if len(classes[0]) == 1 else [float(x) for x in classes[0]]
@@ -227,6 +229,7 @@ class _Follower:
                 edge_classes=self.edge_classes,
                 ctol=CTOL,
                 max_iter=MAX_ITER,
+                cache=self.cache,
             )
         self.time_s += res.time_s
         if not res.success or res.status == 5:

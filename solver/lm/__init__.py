@@ -32,6 +32,8 @@ Modules, as scipy's ``optimize/_lsq``:
 ``problem``        :func:`build_problem`, :class:`Problem` (variables, bound terms)
 ``linalg``         :class:`NormalEquations`, :class:`LinearSolver` (PARDISO,
                    qdldl, SuperLU; iterative refinement)
+``cache``          :class:`SolveCache`: the pattern and symbolic analysis
+                   shared by a sequence of solves (continuation)
 ``steps``          damping update, step acceptance, termination tests,
                    geodesic acceleration and chord steps
 ``loop``           the iteration itself (:func:`~solver.lm.loop.run`)
@@ -41,6 +43,7 @@ Modules, as scipy's ``optimize/_lsq``:
 
 from __future__ import annotations
 
+from .cache import SolveCache
 from .least_squares import STATUS_MESSAGES, solve, status_message
 from .linalg import PARDISO_MIN_UNKNOWNS, REFINE_RTOL, LinearSolver, NormalEquations
 from .options import LMOptions
@@ -58,6 +61,7 @@ __all__ = [
     "LinearSolver",
     "NormalEquations",
     "Problem",
+    "SolveCache",
     "SolveResult",
     "build_problem",
     "solve",

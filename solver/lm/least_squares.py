@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 from ..energies import CAngle, CLen, CNorm, Term
 from ..errors import SolverError
 from ..mesh import CMesh
+from .cache import SolveCache
 from .linalg import load_pardiso_early
 from .loop import run
 from .options import LMOptions
@@ -67,6 +68,7 @@ def solve(
     accel: bool = True,
     chord: int = 3,
     mu_res: float = 0.0,
+    cache: SolveCache | None = None,
 ) -> SolveResult:
     """Optimise ``mesh`` for ``terms`` by sparse Levenberg-Marquardt (§2.1).
 
@@ -91,6 +93,11 @@ def solve(
         The loop's knobs (:class:`~solver.lm.options.LMOptions` documents each):
         limit and tolerances, damping, step variants, and the linear solver
         ("auto": PARDISO from 10,000 free unknowns when MKL is installed, else qdldl).
+    cache : SolveCache, optional
+        Kept across a sequence of solves with one sparsity pattern (a continuation):
+        the normal equations' pattern and the symbolic factorisation are reused when
+        the free variables and every term's columns are the same (checked exactly).
+        The result is the same as without it.
 
     Returns
     -------
@@ -132,7 +139,7 @@ def solve(
         fixed_vertices=fixed_vertices,
     )
     with threadpool_limits(limits=_openblas_single()):
-        result, chords = run(prob, options, callback, t0)
+        result, chords = run(prob, options, callback, t0, cache)
     return _finish(result, chords, ctol)
 
 

@@ -269,6 +269,15 @@ class LinearSolver:
         self.factorisations = 0
         self.cg_iterations = 0
 
+    def restart(self) -> None:
+        """Forget the last factor and the counters; keep the ordering and symbolic analysis.
+
+        For the next solve on the same pattern (:class:`~solver.lm.cache.SolveCache`).
+        """
+        self._direct = None
+        self.factorisations = 0
+        self.cg_iterations = 0
+
     def _pcg(
         self, A: sp.csc_matrix, dvec: FloatArray, b: FloatArray, rtol: float
     ) -> FloatArray | None:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from ..energies import Schedule, weight_at
 from ..progress import progress
+from .cache import SolveCache
 from .linalg import LinearSolver, NormalEquations
 from .options import LMOptions
 from .problem import Blocks, Problem
@@ -108,12 +109,22 @@ class _Step:
     x_norm: float
 
 
-def _workspace(problem: Problem, options: LMOptions, t0: float) -> _Workspace:
-    """The normal equations' pattern, the linear solver and the schedules' horizon."""
+def _workspace(
+    problem: Problem, options: LMOptions, t0: float, cache: SolveCache | None = None
+) -> _Workspace:
+    """The normal equations' pattern, the linear solver and the schedules' horizon.
+
+    With a ``cache`` the pattern and the linear solver's analysis of an earlier solve
+    are reused when the pattern is the same.
+    """
     vars_ = problem.vars
     res = problem.residuals
-    ne = NormalEquations(res, vars_)
-    lin = LinearSolver(ne, options.linear_solver, reuse=bool(options.reuse_factor))
+    reuse = bool(options.reuse_factor)
+    if cache is not None:
+        ne, lin = cache.linear_algebra(res, vars_, options.linear_solver, reuse)
+    else:
+        ne = NormalEquations(res, vars_)
+        lin = LinearSolver(ne, options.linear_solver, reuse=reuse)
     log.debug(
         "LM: %d variables (%d free), %d residuals, nnz(J^T J upper) = %d",
         vars_.size,
@@ -290,7 +301,11 @@ def _iteration(ws: _Workspace, st: _Iterate, callback: Callback | None) -> int |
 
 
 def run(
-    problem: Problem, options: LMOptions, callback: Callback | None = None, t0: float | None = None
+    problem: Problem,
+    options: LMOptions,
+    callback: Callback | None = None,
+    t0: float | None = None,
+    cache: SolveCache | None = None,
 ) -> tuple[SolveResult, int]:
     """Minimise ``problem`` by LM from its initial values (§2.1).
 
@@ -304,6 +319,8 @@ def run(
         iteration; raising ``StopIteration`` stops with status -1.
     t0 : float, optional
         ``time.perf_counter()`` at the start of the solve (default: now).
+    cache : SolveCache, optional
+        Shares the pattern and the symbolic analysis with earlier solves.
 
     Returns
     -------
@@ -313,7 +330,7 @@ def run(
     chord_steps : int
         Chord steps taken.
     """
-    ws = _workspace(problem, options, time.perf_counter() if t0 is None else t0)
+    ws = _workspace(problem, options, time.perf_counter() if t0 is None else t0, cache)
     vars_ = problem.vars
     st = _Iterate(vars_.x0.copy())
     status = 0
