@@ -61,7 +61,8 @@ class SolveCache:
         kn, km, kr, kc = self._key
         if (kn, km, kr, len(kc)) != (n, method, reuse, len(rcols)):
             return False
-        return all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(kc, rcols, strict=True))
+        pairs = zip(kc, rcols, strict=True)
+        return all(a.shape == b.shape and np.array_equal(a, b) for a, b in pairs)
 
     def linear_algebra(
         self, residuals: Sequence[Residual], vars_: Variables, method: str, reuse: bool
