@@ -4,6 +4,8 @@ Run by hand (not by pytest)::
 
     .venv/bin/python benchmarks/bench_deploy.py            # everything (a few minutes)
     .venv/bin/python benchmarks/bench_deploy.py --quick    # without the 5,000-vertex mesh
+    .venv/bin/python benchmarks/bench_deploy.py --general 60 [--threads 2]   # the general
+        # route at 5,000 vertices only (wall and CPU, ratio to the exact family, warm/cold)
 
 Targets (docs/deploy.md): exact paths every frame a C-mesh to 1e-12 and uniform twist to
 1e-12; continuation to 1e-9, last frame = input within 1e-9 l; 60 frames of the demo in
@@ -142,30 +144,53 @@ def continuation_5k(frames: int = 60) -> None:
           f"max deviation {E.max_violation:.1e} l")  # fmt: skip
 
 
+class _LastMessage(logging.Handler):
+    """Keeps the last record of one logger (the continuation's summary line)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.text = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.text = record.getMessage()
+
+
 def general_5k(frames: int = 60) -> None:
     """The general route (no Cauchy pins) on the 5,000-vertex solver-made mesh.
 
     Ratios in the same run: against the exact family of the same mesh, and, per frame,
     the warm-started corrector against a cold solve of the same frame from the input.
+    CPU time (``time.process_time``, all threads) is printed beside the wall clock: on a
+    shared machine the wall clock measures the load.
     """
+    import os
+
+    from threadpoolctl import threadpool_limits
+
     import solver
+    import solver.deploy_general as dg
     from solver.collapse import require_deployable
-    from solver.deploy_general import _Follower, _twist_terms
 
     m = solver_made()
-    # CPU time beside the wall clock: on a loaded machine the wall clock measures the load
+    lg = logging.getLogger("solver.deploy_general")
+    summary = _LastMessage()
+    lg.addHandler(summary)
+    lg.setLevel(logging.INFO)
+    load0 = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), time.process_time()
     P = solver.deployment_path(m, frames, "general")
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    lg.removeHandler(summary)
     t0, c0 = time.perf_counter(), time.process_time()
     solver.deployment_path(m, frames, "exact")
     de, ce = time.perf_counter() - t0, time.process_time() - c0
-    print(f"general continuation, solver-made {m.n_vertices} vertices, {frames} frames: "
-          f"{dt:.1f} s wall, {dc:.1f} s CPU (target <= 60 s), "
-          f"solver {P.solve_time_s.sum():.1f} s, "
-          f"max deviation {P.max_violation:.1e} l, fold gap {P.fold_gap:.2g} l; exact family "
-          f"{de:.1f} s wall, {ce:.1f} s CPU "
-          f"(ratio {dt / de:.1f} wall, {dc / ce:.1f} CPU)")  # fmt: skip
+    print(f"general continuation, solver-made {m.n_vertices} vertices, {frames} frames "
+          f"(MKL threads: {dg.THREADS or 'MKL default'}): {dt:.1f} s wall, {dc:.1f} s CPU "
+          f"(target <= 60 s), max deviation {P.max_violation:.1e} l (target 1e-9), "
+          f"fold gap {P.fold_gap:.2g} l")  # fmt: skip
+    print(f"  {summary.text}")
+    print(f"  exact family of the same mesh: {de:.1f} s wall, {ce:.1f} s CPU; ratio general / "
+          f"exact {dt / de:.1f} wall, {dc / ce:.1f} CPU")  # fmt: skip
     # one untwisting frame (u = 0.5) cold from the input vs its warm time in the path
     dep = require_deployable(m)
     E = m.edges
@@ -173,14 +198,19 @@ def general_5k(frames: int = 60) -> None:
     d = N[E[:, 0]] - N[E[:, 1]]
     lev = np.full(len(E), float(np.einsum("ij,ij->i", d, d).mean()))
     floor = (dep.lengths / dep.radius) ** 2 if dep.radius else np.zeros(len(E))
-    fol = _Follower(dep, m)
+    fol = dg._Follower(dep, m)
     k = int(np.argmin(np.abs(P.t - 0.75)))
-    t1 = time.perf_counter()
-    cold = fol.corrector(m, _twist_terms(lev, floor)(0.5, m))
-    tc = time.perf_counter() - t1
-    state = "converged" if cold is not None else "did not converge"
-    print(f"  frame t = {P.t[k]:.3f}: warm {P.solve_time_s[k]:.2f} s, cold {tc:.2f} s "
-          f"({state}; ratio {tc / max(P.solve_time_s[k], 1e-9):.1f})")  # fmt: skip
+    warm = P.solve_time_s[k]
+    with threadpool_limits(limits=dg.THREADS, user_api="blas"):
+        t1 = time.perf_counter()
+        cold = fol.corrector(m, dg._twist_terms(lev, floor)(0.5, m))
+        tc = time.perf_counter() - t1
+    state = f"converged in {fol.iterations} iterations" if cold is not None else "did not converge"
+    print(f"  frame t = {P.t[k]:.3f}: warm {warm:.2f} s, cold {tc:.2f} s ({state} within "
+          f"{dg.MAX_ITER}; ratio {tc / max(warm, 1e-9):.1f}); per-frame warm times "
+          f"{np.median(P.solve_time_s[1:-1]):.2f} s median, {np.max(P.solve_time_s[1:-1]):.2f} s "
+          f"max")  # fmt: skip
+    print(f"  load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (2 cores)")
 
 
 def cli_demo() -> None:
@@ -205,7 +235,18 @@ def main() -> None:
     ap.add_argument(
         "--general", type=int, metavar="FRAMES", help="only the general route at 5k vertices"
     )
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="MKL threads of the general route (default: solver.deploy_general.THREADS; "
+        "0: MKL's own setting)",
+    )
     args = ap.parse_args()
+    if args.threads is not None:
+        import solver.deploy_general as dg
+
+        dg.THREADS = args.threads or None
     logging.basicConfig(level=logging.WARNING)
     print("(timings on a shared 2-core machine; other jobs may run at the same time)")
     if args.general:

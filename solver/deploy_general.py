@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from .collapse import Deployable, DeploymentError, collapse_deployable, fold_parallel
 from .deploy_continuation import TwistTarget
@@ -71,11 +72,27 @@ T_FLAT = 0.5
 MAX_HINGE_STEP = math.radians(30.0)
 #: how often a step may be halved before the continuation gives up
 MAX_HALVINGS = 6
-#: E_stiff weight (to the previous frame, or the fold targets) and its decay
-STIFF_WEIGHT = 0.01
+#: E_stiff weight to the previous frame while untwisting, and its decay; 0 leaves it out.
+#: Off: at 5,000 vertices any weight (1e-3 .. 0.1, for one iteration) took 6-9 LM
+#: iterations per frame instead of 3-4 (the constraints then crawl along the family's
+#: soft modes at 1e-6 for several iterations); the frame is then the damped
+#: Gauss-Newton projection of the secant predictor, i.e. the nearby C-mesh of that
+#: twist level
+STIFF_WEIGHT = 0.0
 STIFF_ITERATIONS = 1
+#: weight of the fold targets (a soft E_stiff) and its decay; from the second iteration
+#: on only the constraints act (3 instead of 4 iterations a frame, same fold)
 FOLD_WEIGHT = 1.0
-FOLD_ITERATIONS = 2
+FOLD_ITERATIONS = 1
+#: initial LM damping of the path's corrector solves (relative, see solver.solve's mu0):
+#: the secant predictor is close, so little damping is needed; 1e-6 (solve's default)
+#: took 5-6 iterations per untwisting frame at 5,000 vertices, 1e-8 3-4
+MU0 = 1e-8
+#: MKL (PARDISO) threads while the path is followed: the factorisations of 30k unknowns
+#: are too small for two threads to pay on a shared 2-core machine (5,000 vertices,
+#: 60 frames: 102 s CPU with one thread against 176 s with two, wall time alike);
+#: None leaves MKL's own setting
+THREADS: int | None = 1
 
 _EPS = np.zeros((3, 3, 3))
 _EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
@@ -216,7 +233,8 @@ class _Follower:
         m = self.dep.mesh
         return CMesh(X, m.faces, N, m.units, m.kind)
 
-    def corrector(self, init: CMesh, terms: list[Term]) -> CMesh | None:
+    def corrector(self, init: CMesh, terms: list[Term], mu0: float = MU0) -> CMesh | None:
+        """``init`` solved at fixed l and R with ``terms``; None (and ``why``) if it fails."""
         from .deploy_continuation import _quiet_solver
 
         self.solves += 1
@@ -229,6 +247,7 @@ class _Follower:
                 edge_classes=self.edge_classes,
                 ctol=CTOL,
                 max_iter=MAX_ITER,
+                mu0=mu0,
                 cache=self.cache,
             )
         self.time_s += res.time_s
@@ -287,10 +306,12 @@ def _twist_terms(level_1: FloatArray, floor: FloatArray) -> Any:
     from .energies import Stiff
 
     def terms_at(u: float, prev: CMesh) -> list[Term]:
-        stiff = Stiff(Schedule(STIFF_WEIGHT, 0.0, STIFF_ITERATIONS), target=prev)
+        extra: list[Term] = []
+        if STIFF_WEIGHT > 0:
+            extra.append(Stiff(Schedule(STIFF_WEIGHT, 0.0, STIFF_ITERATIONS), target=prev))
         if u <= 0.0:
-            return [TwistFree(), stiff]
-        return [TwistTarget(values=floor + u * u * (level_1 - floor)), stiff]
+            return [TwistFree(), *extra]
+        return [TwistTarget(values=floor + u * u * (level_1 - floor)), *extra]
 
     return terms_at
 
@@ -385,11 +406,23 @@ def general_continuation(dep: Deployable, frames: int) -> GeneralPath:
     ------
     DeploymentError
         A frame could not be solved; the message names t.
+
+    Notes
+    -----
+    MKL runs :data:`THREADS` threads meanwhile (restored afterwards).
     """
+    if THREADS is None:
+        return _general_continuation(dep, frames)
+    with threadpool_limits(limits=THREADS, user_api="blas"):
+        return _general_continuation(dep, frames)
+
+
+def _general_continuation(dep: Deployable, frames: int) -> GeneralPath:
+    """:func:`general_continuation` with the thread limits set."""
     m = dep.mesh
     tick = time.perf_counter()
     first = _Follower(dep, m)
-    base = first.corrector(m, [])
+    base = first.corrector(m, [], mu0=1e-6)  # solve's default: the input moves least
     base_time = first.time_s
     if base is None:
         raise DeploymentError(
