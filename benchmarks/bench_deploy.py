@@ -132,16 +132,16 @@ def continuation_5k(frames: int = 60) -> None:
     import solver
 
     m = solver_made()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     P = solver.deployment_path(m, frames, "continuation")
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     print(f"continuation, solver-made {m.n_vertices} vertices, {frames} frames: {dt:.1f} s "
-          f"(target <= 60 s), solver {P.solve_time_s.sum():.1f} s, max deviation "
-          f"{P.max_violation:.1e} l")  # fmt: skip
-    t0 = time.perf_counter()
+          f"wall, {dc:.1f} s CPU (target <= 60 s), solver {P.solve_time_s.sum():.1f} s, max "
+          f"deviation {P.max_violation:.1e} l")  # fmt: skip
+    t0, c0 = time.perf_counter(), time.process_time()
     E = solver.deployment_path(m, frames, "exact")
-    print(f"  the same mesh by the exact family: {time.perf_counter() - t0:.1f} s, "
-          f"max deviation {E.max_violation:.1e} l")  # fmt: skip
+    print(f"  the same mesh by the exact family: {time.perf_counter() - t0:.1f} s wall, "
+          f"{time.process_time() - c0:.1f} s CPU, max deviation {E.max_violation:.1e} l")  # fmt: skip
 
 
 class _LastMessage(logging.Handler):
@@ -168,6 +168,7 @@ def general_5k(frames: int = 60) -> None:
     from threadpoolctl import threadpool_limits
 
     import solver
+    import solver.deploy_continuation as dcont
     import solver.deploy_general as dg
     from solver.collapse import require_deployable
 
@@ -176,16 +177,18 @@ def general_5k(frames: int = 60) -> None:
     summary = _LastMessage()
     lg.addHandler(summary)
     lg.setLevel(logging.INFO)
+    lg.propagate = False
     load0 = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), time.process_time()
     P = solver.deployment_path(m, frames, "general")
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
     lg.removeHandler(summary)
+    lg.propagate = True
     t0, c0 = time.perf_counter(), time.process_time()
     solver.deployment_path(m, frames, "exact")
     de, ce = time.perf_counter() - t0, time.process_time() - c0
     print(f"general continuation, solver-made {m.n_vertices} vertices, {frames} frames "
-          f"(MKL threads: {dg.THREADS or 'MKL default'}): {dt:.1f} s wall, {dc:.1f} s CPU "
+          f"(MKL threads: {dcont.THREADS or 'MKL default'}): {dt:.1f} s wall, {dc:.1f} s CPU "
           f"(target <= 60 s), max deviation {P.max_violation:.1e} l (target 1e-9), "
           f"fold gap {P.fold_gap:.2g} l")  # fmt: skip
     print(f"  {summary.text}")
@@ -201,7 +204,7 @@ def general_5k(frames: int = 60) -> None:
     fol = dg._Follower(dep, m)
     k = int(np.argmin(np.abs(P.t - 0.75)))
     warm = P.solve_time_s[k]
-    with threadpool_limits(limits=dg.THREADS, user_api="blas"):
+    with threadpool_limits(limits=dcont.THREADS, user_api="blas"):
         t1 = time.perf_counter()
         cold = fol.corrector(m, dg._twist_terms(lev, floor)(0.5, m))
         tc = time.perf_counter() - t1
@@ -244,9 +247,9 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.threads is not None:
-        import solver.deploy_general as dg
+        import solver.deploy_continuation as dcont
 
-        dg.THREADS = args.threads or None
+        dcont.THREADS = args.threads or None
     logging.basicConfig(level=logging.WARNING)
     print("(timings on a shared 2-core machine; other jobs may run at the same time)")
     if args.general:

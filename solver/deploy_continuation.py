@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from .collapse import Deployable, DeployError, DeploymentError, fold_parallel
 from .deploy_exact import NotExact, cauchy_data, fold_target, kabsch, path_parameters, phase_params
@@ -40,7 +41,7 @@ from .energies import CAngle, CLen, CNorm, Context, Residual, Schedule, Stiff, T
 from .errors import SolverError
 from .geometry import normalize
 from .kinematics import hinge_angles, strip_neighbours
-from .lm import solve
+from .lm import SolveCache, solve
 from .mesh import CMesh
 from .progress import progress
 
@@ -53,6 +54,11 @@ IntArray = NDArray[np.int64]
 CTOL = 1e-12
 #: iteration limit of one corrector solve (a step that needs more is halved instead)
 MAX_ITER = 12
+#: MKL (PARDISO) threads while a path is followed (here and in solver.deploy_general):
+#: its factorisations of 30k unknowns are too small for two threads to pay on a shared
+#: 2-core machine (general route, 5,000 vertices, 60 frames: 102 s CPU with one thread
+#: against 176 s with two, wall time alike); None leaves MKL's own setting
+THREADS: int | None = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,10 +151,12 @@ def _solve_frame(
     t: float,
     *,
     stiff: bool = False,
+    cache: SolveCache | None = None,
 ) -> tuple[CMesh, float, int]:
     """One corrector solve; returns the frame, its solve time and iterations.
 
-    ``stiff`` adds E_stiff to ``prev`` (weight 0.01, to 0 after two iterations).
+    ``stiff`` adds E_stiff to ``prev`` (weight 0.01, to 0 after two iterations);
+    ``cache`` shares the pattern's analysis with the earlier solves of the path.
     """
     ne = len(init.edges)
     terms: list[Term] = [
@@ -169,6 +177,7 @@ def _solve_frame(
         fixed_vertices=ids,
         ctol=CTOL,
         max_iter=MAX_ITER,
+        cache=cache,
     )
     if not res.success:
         raise _fail(t, f"{res.message} (max violation {res.max_violation:.3g})")
@@ -216,6 +225,7 @@ class _Path:
         self.time_s = 0.0
         self.solves = 0
         self.iterations = 0
+        self.cache = SolveCache()  # the pattern changes only on retries with E_stiff
 
     def cross(self, p: float) -> tuple[float, IntArray, FloatArray, FloatArray]:
         a, ts, psi = self.params(self.fam, self.psi_end, p)
@@ -231,7 +241,7 @@ class _Path:
         self.solves += 1
         try:
             frame, dt, nit = _solve_frame(
-                init, self.states[-1].mesh, ids, Nc, a, self.dep, t, stiff=stiff
+                init, self.states[-1].mesh, ids, Nc, a, self.dep, t, stiff=stiff, cache=self.cache
             )
         except SolverError as exc:
             log.debug("continuation step to p = %.4f failed: %s", p, exc)
@@ -303,6 +313,23 @@ MAX_HALVINGS = 6
 
 
 def continuation(dep: Deployable, frames: int) -> tuple[list[CMesh], FloatArray]:
+    """Frames t = 0 .. 1 of the deployment of ``dep`` by continuation (t = 1: the input).
+
+    See :func:`_continuation`; MKL runs :data:`THREADS` threads meanwhile (restored
+    afterwards).
+
+    Returns
+    -------
+    frames : list of CMesh, from the collapsed state to the input.
+    times : (frames,) float64, solver time spent to reach each frame (s).
+    """
+    if THREADS is None:
+        return _continuation(dep, frames)
+    with threadpool_limits(limits=THREADS, user_api="blas"):
+        return _continuation(dep, frames)
+
+
+def _continuation(dep: Deployable, frames: int) -> tuple[list[CMesh], FloatArray]:
     """Frames t = 0 .. 1 of the deployment of ``dep`` by continuation (t = 1: the input).
 
     The input is first solved at fixed l and R (the nearest C-mesh at solver precision,

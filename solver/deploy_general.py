@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
+from . import deploy_continuation
 from .collapse import Deployable, DeploymentError, collapse_deployable, fold_parallel
 from .deploy_continuation import TwistTarget
 from .deploy_exact import kabsch
@@ -88,11 +89,6 @@ FOLD_ITERATIONS = 1
 #: the secant predictor is close, so little damping is needed; 1e-6 (solve's default)
 #: took 5-6 iterations per untwisting frame at 5,000 vertices, 1e-8 3-4
 MU0 = 1e-8
-#: MKL (PARDISO) threads while the path is followed: the factorisations of 30k unknowns
-#: are too small for two threads to pay on a shared 2-core machine (5,000 vertices,
-#: 60 frames: 102 s CPU with one thread against 176 s with two, wall time alike);
-#: None leaves MKL's own setting
-THREADS: int | None = 1
 
 _EPS = np.zeros((3, 3, 3))
 _EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
@@ -409,11 +405,13 @@ def general_continuation(dep: Deployable, frames: int) -> GeneralPath:
 
     Notes
     -----
-    MKL runs :data:`THREADS` threads meanwhile (restored afterwards).
+    MKL runs :data:`solver.deploy_continuation.THREADS` threads meanwhile (restored
+    afterwards).
     """
-    if THREADS is None:
+    threads = deploy_continuation.THREADS
+    if threads is None:
         return _general_continuation(dep, frames)
-    with threadpool_limits(limits=THREADS, user_api="blas"):
+    with threadpool_limits(limits=threads, user_api="blas"):
         return _general_continuation(dep, frames)
 
 
