@@ -141,7 +141,8 @@ def continuation_5k(frames: int = 60) -> None:
     t0, c0 = time.perf_counter(), time.process_time()
     E = solver.deployment_path(m, frames, "exact")
     print(f"  the same mesh by the exact family: {time.perf_counter() - t0:.1f} s wall, "
-          f"{time.process_time() - c0:.1f} s CPU, max deviation {E.max_violation:.1e} l")  # fmt: skip
+          f"{time.process_time() - c0:.1f} s CPU, max deviation "
+          f"{E.max_violation:.1e} l")  # fmt: skip
 
 
 class _LastMessage(logging.Handler):
