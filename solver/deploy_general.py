@@ -206,6 +206,7 @@ class _Follower:
         self.iterations = 0
         self.time_s = 0.0
         self.why = ""
+        self.folding = False  # the phase, for the reasons given
         # one pattern per phase: its normal equations and symbolic analysis are kept
         self.cache = SolveCache()
         classes = np.unique(dep.lengths, return_inverse=True)
@@ -267,6 +268,12 @@ class _Follower:
                 f"{math.degrees(float(self.hinges[v])):.3g} deg -> "
                 f"{math.degrees(float(th[v])):.3g} deg)"
             )
+            if self.folding:
+                self.why += (
+                    "; the fold (corner angles interpolated linearly to M') closes this "
+                    "hinge before the collapsed state, where every hinge reaches 180 deg "
+                    "(seen on hex meshes: docs/deploy.md §3.1)"
+                )
             return None
         if float(np.max(np.abs(d), initial=0.0)) > MAX_HINGE_STEP:
             v = int(ok[int(np.argmax(np.abs(d)))])
@@ -279,7 +286,12 @@ class _Follower:
         h_min = h_max / 2**MAX_HALVINGS
         while self.states[-1][0] > target + 1e-15:
             s_cur = self.states[-1][0]
-            s_new = max(target, s_cur - h)
+            s_new = s_cur - h
+            if s_new <= target + 1e-9 * h_max:
+                # land on the target exactly: s_cur - h may stop 1e-17 short of it, and
+                # the twist-free frame (u = 0) must be solved with TwistFree, not with the
+                # squared target at u = 1e-17 (degenerate: the twist then stays ~1e-6 l)
+                s_new = target
             frame = self.corrector(self.predict(s_new), terms_at(s_new, self.states[-1][1]))
             th = None if frame is None else self.same_branch(frame)
             if frame is not None and th is not None:
@@ -371,6 +383,7 @@ def _fold(
     chord = 2.0 * float(np.max(path.dep.lengths))
     terms_at = _fold_terms(link_distances2(flat), link_distances2(coll), chord)
     path.states = [(1.0, flat)]
+    path.folding = True
     s = t / t[k_flat]
     h_max = float(1.0 / max(k_flat, 1))
     h = h_max / 4

@@ -152,6 +152,31 @@ def test_hex_deploys_onto_its_circle() -> None:
     assert np.abs(P.frames[-1].vertices - h.vertices).max() < 1e-6 * P.edge_length
 
 
+def test_the_demo_hex_deploys() -> None:
+    # brickwall(demo) stopped just above zero twist (t = 0.55 at 12 frames) while E_stiff to
+    # the previous frame acted in each untwisting solve; without it the path reaches M'
+    h = solver.brickwall(solver.demo_mesh())
+    P = deployment_path(h, 12, "general")
+    assert P.route == "general" and P.collapse == "circle" and P.max_violation < 1e-9
+    assert np.abs(P.frames[-1].vertices - h.vertices).max() < 1e-6 * P.edge_length
+    tw = np.asarray(P.twist)
+    assert np.abs(tw[6]).max() < 1e-9 * P.edge_length  # the twist-free frame (t = 6/11)
+
+
+def test_the_demo_hex_untwists_with_small_steps_and_names_the_closing_hinge() -> None:
+    # with 30 frames the untwisting succeeds too (it stopped at t = 0.62 with E_stiff); the
+    # fold then closes boundary node 1 to 180 deg before t = 0, and the error says so
+    import solver.deploy_general as dg
+
+    h = solver.brickwall(solver.demo_mesh())
+    with pytest.raises(DeploymentError) as err:
+        deployment_path(h, 30, "general")
+    msg = str(err.value)
+    t = float(msg.split("t = ")[1].split()[0])
+    assert t < dg.T_FLAT  # in the fold, after the twist-free frame
+    assert "node 1 would fold flat" in msg and "before the collapsed state" in msg
+
+
 def test_a_frame_that_cannot_be_solved_names_t_and_why(
     solved_offset: CMesh, monkeypatch: pytest.MonkeyPatch
 ) -> None:
