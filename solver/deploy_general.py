@@ -90,15 +90,19 @@ FOLD_ITERATIONS = 1
 #: took 5-6 iterations per untwisting frame at 5,000 vertices, 1e-8 3-4
 MU0 = 1e-8
 
-_EPS = np.zeros((3, 3, 3))
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+#: rows (c, i, j) with (c, i, j) a cyclic permutation of (0, 1, 2): (a x b)_c = a_i b_j - a_j b_i
+_CYCLIC = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]])
 
 
 # ------------------------------------------------------------------ terms
 @dataclass(frozen=True, eq=False)
 class TwistFree(Term):
-    """Zero twist, Eq. (2) as a vector: ``(n(v) - n(w)) x (v - w) = 0`` per edge (3 rows)."""
+    """Zero twist, Eq. (2) as a vector: ``(n(v) - n(w)) x (v - w) = 0`` per edge (3 rows).
+
+    Row c of ``a x b`` is ``a_i b_j - a_j b_i`` with (c, i, j) cyclic: it depends on
+    the two other components of each vector only, so every row has 8 columns (not
+    12), which halves the products of J^T J.
+    """
 
     constraint = True
 
@@ -110,18 +114,32 @@ class TwistFree(Term):
         m = len(E)
         iN, iX = ctx.vars.index("N"), ctx.vars.index("X")
         vars_ = ctx.vars
-        c = np.concatenate([iN[E[:, 0]], iN[E[:, 1]], iX[E[:, 0]], iX[E[:, 1]]], axis=1)
-        cols = np.ascontiguousarray(np.repeat(c, 3, axis=0))
+        I, J_ = _CYCLIC[:, 1], _CYCLIC[:, 2]  # (3,): the other two components of row c
+        v, w = E[:, 0], E[:, 1]
+        cols = np.stack(
+            [
+                iN[v][:, I],
+                iN[v][:, J_],
+                iN[w][:, I],
+                iN[w][:, J_],
+                iX[v][:, I],
+                iX[v][:, J_],
+                iX[w][:, I],
+                iX[w][:, J_],
+            ],
+            axis=2,
+        ).reshape(3 * m, 8)
+        cols = np.ascontiguousarray(cols)
 
         def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray]:
             N, X = vars_.get(x, "N"), vars_.get(x, "X")
-            a = N[E[:, 0]] - N[E[:, 1]]
-            b = X[E[:, 0]] - X[E[:, 1]]
-            r = np.cross(a, b).reshape(-1)
-            Ja = np.einsum("cjk,mk->mcj", _EPS, b)  # d(a x b)_c / d a_j
-            Jb = np.einsum("cjk,mj->mck", _EPS, a)  # d(a x b)_c / d b_k
-            J = np.concatenate([Ja, -Ja, Jb, -Jb], axis=2).reshape(3 * m, 12)
-            return r, J
+            a = N[v] - N[w]
+            b = X[v] - X[w]
+            ai, aj, bi, bj = a[:, I], a[:, J_], b[:, I], b[:, J_]
+            r = (ai * bj - aj * bi).reshape(-1)
+            # d/da_i = b_j, d/da_j = -b_i, d/db_i = -a_j, d/db_j = a_i; w's columns negated
+            Jv = np.stack([bj, -bi, -bj, bi, -aj, ai, aj, -ai], axis=2).reshape(3 * m, 8)
+            return r, Jv
 
         return self._residual(cols, evaluate)
 
