@@ -65,7 +65,9 @@ def load_pardiso_early(linear_solver: str, n_vertices: int) -> None:
 class _BlockPattern:
     """Where one residual block's products go: the pairs ``(pi, pj)`` of its ``k`` columns.
 
-    ``pidx`` selects the valid products (None: all), ``factor`` doubles the
+    ``keep`` lists the columns that are free in some row (None: all); the pairs run
+    over those only (a fixed l or kappa is a column of CLen and CAngle fixed in every
+    row: its products would all be dropped). ``pidx`` selects the valid products (None: all), ``factor`` doubles the
     off-diagonal products of a variable met twice in one row (None: none),
     ``gidx``/``gcols`` select the valid gradient entries and their columns,
     ``count`` is the number of valid products.
@@ -73,6 +75,7 @@ class _BlockPattern:
 
     pi: NDArray[np.intp]
     pj: NDArray[np.intp]
+    keep: NDArray[np.intp] | None
     pidx: NDArray[np.intp] | None
     factor: FloatArray | None
     gidx: NDArray[np.intp] | None
@@ -83,8 +86,13 @@ class _BlockPattern:
 def _block_pattern(rc: IntArray, n: int) -> tuple[_BlockPattern, IntArray]:
     """The pattern of one block with reduced columns ``rc`` and its keys ``col * n + row``."""
     k = rc.shape[1]
-    pi, pj = np.triu_indices(k)
-    a, b = rc[:, pi], rc[:, pj]
+    live = np.flatnonzero((rc >= 0).any(axis=0))
+    keep = None if len(live) == k else live
+    rk = rc if keep is None else rc[:, keep]
+    # the pairs of the kept columns, in the same (i <= j) order as over all columns: the
+    # valid products and their positions are those of the full pairing
+    pi, pj = np.triu_indices(rk.shape[1])
+    a, b = rk[:, pi], rk[:, pj]
     valid = (a >= 0) & (b >= 0)
     allv = bool(valid.all())
     lo = np.minimum(a, b)[valid]
@@ -98,6 +106,7 @@ def _block_pattern(rc: IntArray, n: int) -> tuple[_BlockPattern, IntArray]:
     part = _BlockPattern(
         pi=pi,
         pj=pj,
+        keep=keep,
         pidx=None if allv else np.flatnonzero(valid.reshape(-1)),
         factor=factor,
         gidx=None if gall else np.flatnonzero(gvalid.reshape(-1)),
@@ -180,7 +189,8 @@ class NormalEquations:
             if w == 0.0 or cnt == 0:
                 seg[:] = 0.0
                 continue
-            prod = J[:, part.pi] * J[:, part.pj]
+            Jk = J if part.keep is None else J[:, part.keep]
+            prod = Jk[:, part.pi] * Jk[:, part.pj]
             flat = prod.reshape(-1)
             if part.pidx is not None:
                 flat = flat[part.pidx]

@@ -69,3 +69,32 @@ def test_pardiso_analyses_once_per_pattern(monkeypatch: pytest.MonkeyPatch) -> N
     for seed in range(2):
         solver.solve(_perturbed(seed), linear_solver="pardiso")
     assert len(calls) == 3
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_normal_equations_equal_the_dense_product(fixed: bool) -> None:
+    # with l and R fixed, CLen's and CAngle's columns of l and kappa are fixed in every
+    # row: the pattern leaves them out of its products; the values must not change
+    from solver.lm import NormalEquations, build_problem
+
+    m = _perturbed(3)
+    kw = {"fix_length": 20.0, "fix_radius": 100.0} if fixed else {}
+    prob = build_problem(m, [CLen(), CNorm(), CAngle(), Fair(0.1)], fixed_vertices=[0, 5], **kw)
+    x = prob.vars.x0 + np.random.default_rng(1).normal(size=prob.vars.size) * 1e-3
+    blocks = prob.evaluate(x)
+    w = [1.0, 0.5, 2.0, 0.1]
+    ne = NormalEquations(prob.residuals, prob.vars)
+    data, g = ne.assemble(blocks, w)
+    free = prob.vars.free
+    A = np.zeros((len(free), len(free)))
+    gd = np.zeros(len(free))
+    for res, wi in zip(prob.residuals, w, strict=True):
+        r, J = res.sparse(x, prob.vars.size)
+        Jf = J.toarray()[:, free]
+        A += wi * Jf.T @ Jf
+        gd += wi * Jf.T @ r
+    U = ne.matrix(data).toarray()
+    np.testing.assert_allclose(np.triu(U), np.triu(A), rtol=1e-12, atol=1e-12 * np.abs(A).max())
+    np.testing.assert_allclose(g, gd, rtol=1e-12, atol=1e-12 * np.abs(gd).max())
+    if fixed:
+        assert any(p.keep is not None for p in ne.parts)  # the fixed columns were left out
