@@ -67,8 +67,9 @@ class _BlockPattern:
 
     ``keep`` lists the columns that are free in some row (None: all); the pairs run
     over those only (a fixed l or kappa is a column of CLen and CAngle fixed in every
-    row: its products would all be dropped). ``pidx`` selects the valid products (None: all), ``factor`` doubles the
-    off-diagonal products of a variable met twice in one row (None: none),
+    row: its products would all be dropped). ``pidx`` selects the valid products
+    (None: all), ``factor`` doubles the off-diagonal products of a variable met twice
+    in one row (None: none),
     ``gidx``/``gcols`` select the valid gradient entries and their columns,
     ``count`` is the number of valid products.
     """
