@@ -14,9 +14,11 @@ Two phases, each a sequence of Levenberg-Marquardt solves at fixed l and R
    ``|n(v) - n(w)|^2 = l^2/R^2 + u^2 (|n_1(v) - n_1(w)|^2 - l^2/R^2)`` drives the twist to
    ``u`` times its deployed value, u = (t - t_flat) / (1 - t_flat); it is held as a
    constraint (:class:`solver.deploy_continuation.TwistTarget`). The family of C-meshes
-   with one twist level is large (the Cauchy data are free functions, §3.1), so E_stiff
-   to the previous frame (weight decaying to 0: the converged frame meets the
-   constraints exactly) picks the frame whose vertex stars changed least. At u = 0
+   with one twist level is large (the Cauchy data are free functions, §3.1): the frame
+   is the one the damped Gauss-Newton correction (:data:`MU0`) reaches from the
+   predictor, a nearby C-mesh of that level. E_stiff to the previous frame can be
+   switched on (:data:`STIFF_WEIGHT`; it picks the frame whose vertex stars changed
+   least) but is off: it costs twice the LM iterations (docs/deploy.md §3.1). At u = 0
    the squared target is degenerate, so the twist-free frame is solved with the
    vector form of Eq. (2),
    ``(n(v) - n(w)) x (v - w) = 0`` (:class:`TwistFree`): the flat rhombic grid of a
@@ -31,7 +33,11 @@ Two phases, each a sequence of Levenberg-Marquardt solves at fixed l and R
    (:attr:`GeneralPath.fold_gap`).
 
 Hex meshes (Fig. 14, wider sense) use the same energies with their two length
-classes; whether the untwisting succeeds is reported per frame.
+classes; a path is found or the error names t and why (docs/deploy.md §3.1).
+
+Every corrector solve of a phase shares one :class:`solver.lm.SolveCache` (the
+pattern of J^T J and the symbolic factorisation), and MKL runs
+:data:`solver.deploy_continuation.THREADS` threads meanwhile.
 """
 
 from __future__ import annotations
