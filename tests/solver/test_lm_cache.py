@@ -90,7 +90,7 @@ def test_normal_equations_equal_the_dense_product(fixed: bool) -> None:
     gd = np.zeros(len(free))
     for res, wi in zip(prob.residuals, w, strict=True):
         r, J = res.sparse(x, prob.vars.size)
-        Jf = J.toarray()[:, free]
+        Jf = J.toarray()[:, free]  # type: ignore[attr-defined]
         A += wi * Jf.T @ Jf
         gd += wi * Jf.T @ r
     U = ne.matrix(data).toarray()
