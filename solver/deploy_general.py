@@ -14,9 +14,11 @@ Two phases, each a sequence of Levenberg-Marquardt solves at fixed l and R
    ``|n(v) - n(w)|^2 = l^2/R^2 + u^2 (|n_1(v) - n_1(w)|^2 - l^2/R^2)`` drives the twist to
    ``u`` times its deployed value, u = (t - t_flat) / (1 - t_flat); it is held as a
    constraint (:class:`solver.deploy_continuation.TwistTarget`). The family of C-meshes
-   with one twist level is large (the Cauchy data are free functions, §3.1), so E_stiff
-   to the previous frame (weight decaying to 0: the converged frame meets the
-   constraints exactly) picks the frame whose vertex stars changed least. At u = 0
+   with one twist level is large (the Cauchy data are free functions, §3.1): the frame
+   is the one the damped Gauss-Newton correction (:data:`MU0`) reaches from the
+   predictor, a nearby C-mesh of that level. E_stiff to the previous frame can be
+   switched on (:data:`STIFF_WEIGHT`; it picks the frame whose vertex stars changed
+   least) but is off: it costs twice the LM iterations (docs/deploy.md §3.1). At u = 0
    the squared target is degenerate, so the twist-free frame is solved with the
    vector form of Eq. (2),
    ``(n(v) - n(w)) x (v - w) = 0`` (:class:`TwistFree`): the flat rhombic grid of a
@@ -31,7 +33,11 @@ Two phases, each a sequence of Levenberg-Marquardt solves at fixed l and R
    (:attr:`GeneralPath.fold_gap`).
 
 Hex meshes (Fig. 14, wider sense) use the same energies with their two length
-classes; whether the untwisting succeeds is reported per frame.
+classes; a path is found or the error names t and why (docs/deploy.md §3.1).
+
+Every corrector solve of a phase shares one :class:`solver.lm.SolveCache` (the
+pattern of J^T J and the symbolic factorisation), and MKL runs
+:data:`solver.deploy_continuation.THREADS` threads meanwhile.
 """
 
 from __future__ import annotations
@@ -44,7 +50,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
+from . import deploy_continuation
 from .collapse import Deployable, DeploymentError, collapse_deployable, fold_parallel
 from .deploy_continuation import TwistTarget
 from .deploy_exact import kabsch
@@ -52,7 +60,7 @@ from .energies import CAngle, CLen, CNorm, Context, Residual, Schedule, Term, li
 from .errors import SolverError
 from .geometry import normalize
 from .kinematics import hinge_angles, strip_neighbours
-from .lm import solve
+from .lm import SolveCache, solve
 from .mesh import CMesh
 from .progress import progress
 
@@ -71,21 +79,36 @@ T_FLAT = 0.5
 MAX_HINGE_STEP = math.radians(30.0)
 #: how often a step may be halved before the continuation gives up
 MAX_HALVINGS = 6
-#: E_stiff weight (to the previous frame, or the fold targets) and its decay
-STIFF_WEIGHT = 0.01
+#: E_stiff weight to the previous frame while untwisting, and its decay; 0 leaves it out.
+#: Off: at 5,000 vertices any weight (1e-3 .. 0.1, for one iteration) took 6-9 LM
+#: iterations per frame instead of 3-4 (the constraints then crawl along the family's
+#: soft modes at 1e-6 for several iterations); the frame is then the damped
+#: Gauss-Newton projection of the secant predictor, i.e. the nearby C-mesh of that
+#: twist level
+STIFF_WEIGHT = 0.0
 STIFF_ITERATIONS = 1
+#: weight of the fold targets (a soft E_stiff) and its decay; from the second iteration
+#: on only the constraints act (3 instead of 4 iterations a frame, same fold)
 FOLD_WEIGHT = 1.0
-FOLD_ITERATIONS = 2
+FOLD_ITERATIONS = 1
+#: initial LM damping of the path's corrector solves (relative, see solver.solve's mu0):
+#: the secant predictor is close, so little damping is needed; 1e-6 (solve's default)
+#: took 5-6 iterations per untwisting frame at 5,000 vertices, 1e-8 3-4
+MU0 = 1e-8
 
-_EPS = np.zeros((3, 3, 3))
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+#: rows (c, i, j) with (c, i, j) a cyclic permutation of (0, 1, 2): (a x b)_c = a_i b_j - a_j b_i
+_CYCLIC = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]])
 
 
 # ------------------------------------------------------------------ terms
 @dataclass(frozen=True, eq=False)
 class TwistFree(Term):
-    """Zero twist, Eq. (2) as a vector: ``(n(v) - n(w)) x (v - w) = 0`` per edge (3 rows)."""
+    """Zero twist, Eq. (2) as a vector: ``(n(v) - n(w)) x (v - w) = 0`` per edge (3 rows).
+
+    Row c of ``a x b`` is ``a_i b_j - a_j b_i`` with (c, i, j) cyclic: it depends on
+    the two other components of each vector only, so every row has 8 columns (not
+    12), which halves the products of J^T J.
+    """
 
     constraint = True
 
@@ -97,18 +120,32 @@ class TwistFree(Term):
         m = len(E)
         iN, iX = ctx.vars.index("N"), ctx.vars.index("X")
         vars_ = ctx.vars
-        c = np.concatenate([iN[E[:, 0]], iN[E[:, 1]], iX[E[:, 0]], iX[E[:, 1]]], axis=1)
-        cols = np.ascontiguousarray(np.repeat(c, 3, axis=0))
+        I, J_ = _CYCLIC[:, 1], _CYCLIC[:, 2]  # (3,): the other two components of row c
+        v, w = E[:, 0], E[:, 1]
+        cols = np.stack(
+            [
+                iN[v][:, I],
+                iN[v][:, J_],
+                iN[w][:, I],
+                iN[w][:, J_],
+                iX[v][:, I],
+                iX[v][:, J_],
+                iX[w][:, I],
+                iX[w][:, J_],
+            ],
+            axis=2,
+        ).reshape(3 * m, 8)
+        cols = np.ascontiguousarray(cols)
 
         def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray]:
             N, X = vars_.get(x, "N"), vars_.get(x, "X")
-            a = N[E[:, 0]] - N[E[:, 1]]
-            b = X[E[:, 0]] - X[E[:, 1]]
-            r = np.cross(a, b).reshape(-1)
-            Ja = np.einsum("cjk,mk->mcj", _EPS, b)  # d(a x b)_c / d a_j
-            Jb = np.einsum("cjk,mj->mck", _EPS, a)  # d(a x b)_c / d b_k
-            J = np.concatenate([Ja, -Ja, Jb, -Jb], axis=2).reshape(3 * m, 12)
-            return r, J
+            a = N[v] - N[w]
+            b = X[v] - X[w]
+            ai, aj, bi, bj = a[:, I], a[:, J_], b[:, I], b[:, J_]
+            r = (ai * bj - aj * bi).reshape(-1)
+            # d/da_i = b_j, d/da_j = -b_i, d/db_i = -a_j, d/db_j = a_i; w's columns negated
+            Jv = np.stack([bj, -bi, -bj, bi, -aj, ai, aj, -ai], axis=2).reshape(3 * m, 8)
+            return r, Jv
 
         return self._residual(cols, evaluate)
 
@@ -193,6 +230,9 @@ class _Follower:
         self.iterations = 0
         self.time_s = 0.0
         self.why = ""
+        self.folding = False  # the phase, for the reasons given
+        # one pattern per phase: its normal equations and symbolic analysis are kept
+        self.cache = SolveCache()
         classes = np.unique(dep.lengths, return_inverse=True)
         self.fix_length: float | list[float] = (
             dep.edge_length if len(classes[0]) == 1 else [float(x) for x in classes[0]]
@@ -214,7 +254,8 @@ class _Follower:
         m = self.dep.mesh
         return CMesh(X, m.faces, N, m.units, m.kind)
 
-    def corrector(self, init: CMesh, terms: list[Term]) -> CMesh | None:
+    def corrector(self, init: CMesh, terms: list[Term], mu0: float = MU0) -> CMesh | None:
+        """``init`` solved at fixed l and R with ``terms``; None (and ``why``) if it fails."""
         from .deploy_continuation import _quiet_solver
 
         self.solves += 1
@@ -227,6 +268,8 @@ class _Follower:
                 edge_classes=self.edge_classes,
                 ctol=CTOL,
                 max_iter=MAX_ITER,
+                mu0=mu0,
+                cache=self.cache,
             )
         self.time_s += res.time_s
         if not res.success or res.status == 5:
@@ -249,6 +292,12 @@ class _Follower:
                 f"{math.degrees(float(self.hinges[v])):.3g} deg -> "
                 f"{math.degrees(float(th[v])):.3g} deg)"
             )
+            if self.folding:
+                self.why += (
+                    "; the fold (corner angles interpolated linearly to M') closes this "
+                    "hinge before the collapsed state, where every hinge reaches 180 deg "
+                    "(seen on hex meshes: docs/deploy.md §3.1)"
+                )
             return None
         if float(np.max(np.abs(d), initial=0.0)) > MAX_HINGE_STEP:
             v = int(ok[int(np.argmax(np.abs(d)))])
@@ -261,7 +310,12 @@ class _Follower:
         h_min = h_max / 2**MAX_HALVINGS
         while self.states[-1][0] > target + 1e-15:
             s_cur = self.states[-1][0]
-            s_new = max(target, s_cur - h)
+            s_new = s_cur - h
+            if s_new <= target + 1e-9 * h_max:
+                # land on the target exactly: s_cur - h may stop 1e-17 short of it, and
+                # the twist-free frame (u = 0) must be solved with TwistFree, not with the
+                # squared target at u = 1e-17 (degenerate: the twist then stays ~1e-6 l)
+                s_new = target
             frame = self.corrector(self.predict(s_new), terms_at(s_new, self.states[-1][1]))
             th = None if frame is None else self.same_branch(frame)
             if frame is not None and th is not None:
@@ -284,10 +338,12 @@ def _twist_terms(level_1: FloatArray, floor: FloatArray) -> Any:
     from .energies import Stiff
 
     def terms_at(u: float, prev: CMesh) -> list[Term]:
-        stiff = Stiff(Schedule(STIFF_WEIGHT, 0.0, STIFF_ITERATIONS), target=prev)
+        extra: list[Term] = []
+        if STIFF_WEIGHT > 0:
+            extra.append(Stiff(Schedule(STIFF_WEIGHT, 0.0, STIFF_ITERATIONS), target=prev))
         if u <= 0.0:
-            return [TwistFree(), stiff]
-        return [TwistTarget(values=floor + u * u * (level_1 - floor)), stiff]
+            return [TwistFree(), *extra]
+        return [TwistTarget(values=floor + u * u * (level_1 - floor)), *extra]
 
     return terms_at
 
@@ -351,6 +407,7 @@ def _fold(
     chord = 2.0 * float(np.max(path.dep.lengths))
     terms_at = _fold_terms(link_distances2(flat), link_distances2(coll), chord)
     path.states = [(1.0, flat)]
+    path.folding = True
     s = t / t[k_flat]
     h_max = float(1.0 / max(k_flat, 1))
     h = h_max / 4
@@ -382,11 +439,25 @@ def general_continuation(dep: Deployable, frames: int) -> GeneralPath:
     ------
     DeploymentError
         A frame could not be solved; the message names t.
+
+    Notes
+    -----
+    MKL runs :data:`solver.deploy_continuation.THREADS` threads meanwhile (restored
+    afterwards).
     """
+    threads = deploy_continuation.THREADS
+    if threads is None:
+        return _general_continuation(dep, frames)
+    with threadpool_limits(limits=threads, user_api="blas"):
+        return _general_continuation(dep, frames)
+
+
+def _general_continuation(dep: Deployable, frames: int) -> GeneralPath:
+    """:func:`general_continuation` with the thread limits set."""
     m = dep.mesh
     tick = time.perf_counter()
     first = _Follower(dep, m)
-    base = first.corrector(m, [])
+    base = first.corrector(m, [], mu0=1e-6)  # solve's default: the input moves least
     base_time = first.time_s
     if base is None:
         raise DeploymentError(
