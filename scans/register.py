@@ -26,8 +26,30 @@ from numpy.typing import NDArray
 from .mismatch import SUPPORT_MAX, SUPPORT_SPACINGS, Mismatch
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 log = logging.getLogger(__name__)
+
+#: k-d tree queries run on this many threads (scipy's ``workers``; the result does not
+#: depend on it, unlike Open3D's multi-threaded RANSAC).
+WORKERS = 1
+#: An ICP level ends when a step moves the points by less than this times its Tukey
+#: width (the level's resolution: l at the shape level, 0.0033 l at the final one).
+ICP_STEP = 0.01
+#: FPFH + RANSAC use the features of at most this many scan points (at the global voxel).
+RANSAC_POINTS = 10_000
+#: The wall-level ICP of every candidate uses at most this many scan points.
+LOCAL_POINTS = 8_000
+#: The lattice search's quick look at a shifted pose uses at most this many of them ...
+QUICK_POINTS = 2_000
+#: ... and refines the best this many with all of them.
+LATTICE_FINALISTS = 2
+#: The medium level (voxel l/10) has at most this many scan points ...
+MEDIUM_POINTS = 20_000
+#: ... and at most this many of them judge the candidates.
+JUDGE_POINTS = 5_000
+#: Entries of a block of feature distances in :func:`_feature_matches` (4 bytes each).
+_MATCH_BLOCK = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -93,18 +115,72 @@ def _cloud(P: FloatArray, N: FloatArray | None = None) -> Any:
     return pc
 
 
-def _fpfh(pc: Any, voxel: float) -> Any:
+def _fpfh(pc: Any, voxel: float, indices: IntArray | None = None) -> Any:
+    """Normals (radius 2 voxel) and FPFH features (radius 5 voxel) of ``pc``, of the points
+    ``indices`` only when given (their neighbourhoods are still the whole cloud)."""
     import open3d
 
     o3d: Any = open3d  # the bundled stubs are incomplete
 
+    reg = o3d.pipelines.registration
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
-    return o3d.pipelines.registration.compute_fpfh_feature(
-        pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
-    )
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    if indices is None:
+        return reg.compute_fpfh_feature(pc, param)
+    return reg.compute_fpfh_feature(pc, param, [int(i) for i in indices])
+
+
+def _nearest_rows(X: NDArray[np.float32], Y: NDArray[np.float32]) -> IntArray:
+    """For each row of ``X`` the index of its nearest row of ``Y`` (Euclidean), by blocks
+    of ``|y|^2 - 2 x.y`` (the ``|x|^2`` term does not change the order)."""
+    y2 = np.einsum("ij,ij->i", Y, Y)
+    out = np.empty(len(X), dtype=np.int64)
+    step = max(1, _MATCH_BLOCK // max(len(Y), 1))
+    for a in range(0, len(X), step):
+        D = X[a : a + step] @ Y.T
+        D *= -2.0
+        D += y2
+        out[a : a + step] = np.argmin(D, axis=1)
+    return out
+
+
+def _feature_matches(Fs: FloatArray, Ft: FloatArray, *, mutual: bool = True) -> IntArray:
+    """Nearest-neighbour matches of the feature rows ``Fs`` among ``Ft``, by brute force.
+
+    The correspondences of Open3D's ``registration_ransac_based_on_feature_matching``
+    (each source feature's nearest target feature; with ``mutual``, only the pairs
+    that are each other's nearest, unless fewer than 9 are), found by blocks of
+    squared distances (float32 BLAS on one thread: several threads were slower on
+    the shared 2 cores) instead of a k-d tree, which in 33 dimensions visits most of
+    the tree: 17 s per direction for 25 000 features of a 40 x 30 model, against
+    under a second for both here. Ties and float32 rounding may pick another of two
+    nearly equidistant features.
+
+    Parameters
+    ----------
+    Fs : (ns, f) float64 source features; Ft : (nt, f) float64 target features.
+    mutual : keep only mutual nearest neighbours.
+
+    Returns
+    -------
+    (c, 2) int32 pairs (source row, target row), by increasing source row.
+    """
+    from threadpoolctl import threadpool_limits
+
+    A = np.ascontiguousarray(Fs, dtype=np.float32)
+    B = np.ascontiguousarray(Ft, dtype=np.float32)
+    with threadpool_limits(limits=1, user_api="blas"):
+        to_t = _nearest_rows(A, B)
+        to_s = _nearest_rows(B, A) if mutual else None
+    src = np.arange(len(A), dtype=np.int64)
+    keep = to_s[to_t] == src if to_s is not None else np.ones(len(A), dtype=bool)
+    if keep.sum() < 9:  # Open3D's rule: too few mutual pairs, use them all
+        keep[:] = True
+    return np.column_stack([src[keep], to_t[keep]]).astype(np.int32)
 
 
 def rotation_angle_deg(R: FloatArray) -> float:
+    """The angle (degrees) of the rotation ``R`` (its 3 x 3 block)."""
     c = (np.trace(R[:3, :3]) - 1) / 2
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
@@ -114,25 +190,109 @@ def evaluate(
 ) -> tuple[float, float, FloatArray]:
     """Fitness and inlier RMSE of scan points ``P`` mapped by ``T`` against ``tree``."""
     Q = P @ T[:3, :3].T + T[:3, 3]
-    d, _ = tree.query(Q, distance_upper_bound=tau)
+    d, _ = tree.query(Q, distance_upper_bound=tau, workers=WORKERS)
     inl = np.isfinite(d)
     fit = float(inl.mean()) if len(d) else 0.0
     rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else math.inf
     return fit, rmse, d
 
 
-def _icp(src: Any, tgt: Any, T: FloatArray, dists: list[float], sigma: float, iters: int) -> Any:
-    import open3d
+@dataclass(frozen=True)
+class _Target:
+    """A level of the design model that ICP aligns to: points, their normals and the
+    k-d tree of the points, built once and reused by every ICP call on this level."""
 
-    o3d: Any = open3d  # the bundled stubs are incomplete
+    points: FloatArray
+    normals: FloatArray
+    tree: Any
 
-    reg = o3d.pipelines.registration
+    @classmethod
+    def of(cls, P: FloatArray, N: FloatArray, tree: Any = None) -> _Target:
+        """The target of points ``P`` (p, 3) with normals ``N`` (p, 3); ``tree`` if built."""
+        from scipy.spatial import cKDTree
+
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        return cls(P, np.ascontiguousarray(N, dtype=np.float64), tree or cKDTree(P))
+
+    @classmethod
+    def of_cloud(cls, pc: Any) -> _Target:
+        """The target of an Open3D point cloud with normals."""
+        return cls.of(np.asarray(pc.points), np.asarray(pc.normals))
+
+
+def _rigid_step(x: FloatArray, c: FloatArray) -> FloatArray:
+    """The rigid motion of the small rotation ``x[:3]`` (axis times angle) about ``c``
+    followed by the translation ``x[3:]``, as a 4 x 4 matrix."""
+    om, dt = x[:3], x[3:]
+    th = float(np.linalg.norm(om))
+    R = np.eye(3)
+    if th > 0:
+        a = om / th
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        R = np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+    S = np.eye(4)
+    S[:3, :3] = R
+    S[:3, 3] = c + dt - R @ c
+    return S
+
+
+def _plane_step(
+    q: FloatArray, p: FloatArray, n: FloatArray, k: float
+) -> tuple[FloatArray, float] | None:
+    """One Gauss-Newton step of robust point-to-plane alignment of ``q`` onto the planes
+    (``p``, ``n``), Tukey weights of width ``k``: the motion (4, 4) and how far it moves
+    the points (RMS radius times the angle plus the translation); None when the weights
+    vanish."""
+    r = np.einsum("ij,ij->i", q - p, n)
+    w = np.where(np.abs(r) < k, (1 - (r / k) ** 2) ** 2, 0.0)
+    sw = float(w.sum())
+    if sw <= 0:
+        return None
+    c = (w @ q) / sw
+    qc = q - c
+    s = max(float(np.sqrt(np.mean(np.einsum("ij,ij->i", qc, qc)))), 1e-12)
+    A = np.column_stack([np.cross(qc, n) / s, n])
+    Aw = A * w[:, None]
+    # least squares, not a plain solve: on a flat sheet two translations and a turn are free
+    x, *_ = np.linalg.lstsq(Aw.T @ A, -(Aw.T @ r), rcond=1e-10)
+    moved = float(np.linalg.norm(x[:3]) + np.linalg.norm(x[3:]))
+    x[:3] /= s
+    return _rigid_step(x, c), moved
+
+
+def _icp(P: FloatArray, tgt: _Target, T: FloatArray, dists: list[float], sigma: float,
+         iters: int) -> FloatArray:  # fmt: skip
+    """Robust point-to-plane ICP of the scan points ``P`` onto ``tgt`` from ``T``.
+
+    For each correspondence distance ``d`` of ``dists`` in turn: at most ``iters``
+    Gauss-Newton steps on the nearest target point within ``d`` of each scan point,
+    Tukey loss of width ``k = max(sigma, d / 3)``; a level ends when a step moves
+    the points by less than :data:`ICP_STEP` ``* k``, or when the fitness and the inlier
+    RMSE change by less than 1e-6 (Open3D's ``ICPConvergenceCriteria``). The target's
+    k-d tree is reused (Open3D builds one per call: 3 s for the dense walls of a
+    40 x 30 model).
+    """
+    T = np.asarray(T, dtype=np.float64).copy()
     for d in dists:
-        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max(sigma, d / 3)))
-        res = reg.registration_icp(
-            src, tgt, d, T, est, reg.ICPConvergenceCriteria(max_iteration=iters)
-        )
-        T = np.asarray(res.transformation)
+        k = max(sigma, d / 3)
+        last = (math.inf, math.inf)
+        for _ in range(iters):
+            Q = P @ T[:3, :3].T + T[:3, 3]
+            dist, j = tgt.tree.query(Q, distance_upper_bound=d, workers=WORKERS)
+            ok = np.isfinite(dist)
+            if ok.sum() < 6:
+                break
+            state = (float(ok.mean()), float(np.sqrt(np.mean(dist[ok] ** 2))))
+            if abs(state[0] - last[0]) < 1e-6 and abs(state[1] - last[1]) < 1e-6:
+                break
+            last = state
+            jj = j[ok]
+            step = _plane_step(Q[ok], tgt.points[jj], tgt.normals[jj], k)
+            if step is None:
+                break
+            T = step[0] @ T
+            if step[1] < ICP_STEP * k:
+                break
     return T
 
 
@@ -192,14 +352,37 @@ def _pca_candidates(S: FloatArray, D: FloatArray) -> list[tuple[FloatArray, str]
 Candidate = tuple[FloatArray, float, str]  # (pose, fitness, where it came from)
 
 
+def _subset(n: int, m: int, rng: np.random.Generator) -> IntArray:
+    """Increasing indices of a random subset of ``m`` of ``range(n)`` (all when n <= m)."""
+    if n <= m:
+        return np.arange(n, dtype=np.int64)
+    return np.sort(rng.choice(n, m, replace=False)).astype(np.int64)
+
+
 class _Levels:
     """The scan and the design model at the levels of detail the search works on.
 
-    ``src``/``tgt`` at the global voxel (FPFH, RANSAC, the local refinement),
-    ``src_l``/``tgt_l`` at voxel l (the shape level: the walls blur into one sheet),
-    ``src_m``/``tgt_m`` at l/10 (judging the candidates) and ``fine_src``/``tgt_fine``
-    at l/40 (the final pose). ``rng`` draws the subsets (in this order: medium,
-    fine, judging points), so a seed fixes them.
+    Every scan level is a voxel cloud or a random subset of bounded size, so the
+    search costs about the same on 100 000 and on 2 million points; the design
+    levels grow with the model (the walls at voxel l/4: 25 000 points for 40 x 30
+    nodes). Each design level is a :class:`_Target` whose k-d tree is built once.
+
+    * global: ``src`` (the scan at the global voxel) with FPFH features of at most
+      :data:`RANSAC_POINTS` of its points (``src_r``, ``fs``) against the design's
+      ``tgt_pc`` / ``ft``; the wall-level ICP of every candidate uses at most
+      :data:`LOCAL_POINTS` of them (``Ps``) against ``tgt``;
+    * shape: ``Pl``/``tgt_l`` at voxel l (the walls blur into one sheet);
+    * medium: ``Pm`` (at most :data:`MEDIUM_POINTS` of the scan at l/10) against
+      ``tgt_m`` (the design at l/10 with its averaged wall normals): judging and
+      refining the finalists;
+    * fine: ``Pf`` (at most ``icp_points`` random scan points) against the whole
+      design with exact normals (``tgt_fine``, whose tree ``tree`` also measures the
+      fitness): the final pose;
+    * ``Pq``: at most :data:`JUDGE_POINTS` of ``Pm`` judge the candidates.
+
+    ``rng`` draws the subsets in this order: medium, fine, judging, RANSAC, local,
+    quick points (``Pt``, of ``Ps``: the lattice search's first look); so a seed
+    fixes them.
     """
 
     def __init__(
@@ -216,44 +399,58 @@ class _Levels:
         import open3d
 
         o3d: Any = open3d  # the bundled stubs are incomplete
-        from scipy.spatial import cKDTree
 
-        self.length = length
+        self.length = L = length
         self.voxel = v = voxel
         self.tau = 0.05 * length
         src_full = _cloud(scan)
+        self.tgt_fine = _Target.of(design_points, design_normals)
+        self.tree = self.tgt_fine.tree
+        # medium points judge and refine the finalists; the fine ones give the final pose
+        Pm = np.asarray(src_full.voxel_down_sample(L / 10).points)
+        self.Pm = Pm[_subset(len(Pm), MEDIUM_POINTS, rng)]
+        self.tgt_m = _Target.of_cloud(
+            _cloud(design_points, design_normals).voxel_down_sample(L / 10)
+        )
+        # a random subset, not a voxel cloud at l/40: that took 3 s on 2 million points
+        self.Pf = np.ascontiguousarray(scan[_subset(len(scan), icp_points, rng)])
+        self.Pq = self.Pm[_subset(len(self.Pm), JUDGE_POINTS, rng)]
+        # the global level: features of a bounded subset, neighbourhoods from the whole cloud
         self.src = src_full.voxel_down_sample(v)
-        self.tgt = _cloud(design_points).voxel_down_sample(v)
-        self.fs, self.ft = _fpfh(self.src, v), _fpfh(self.tgt, v)
-        self.tree = cKDTree(design_points)
-        # medium clouds judge and refine the candidates; the fine ones give the final pose
-        self.src_m = src_full.voxel_down_sample(length / 10)
-        self.tgt_m = _cloud(design_points, design_normals).voxel_down_sample(length / 10)
-        Pm = np.asarray(self.src_m.points)
-        if len(Pm) > 20_000:
-            Pm = Pm[np.sort(rng.choice(len(Pm), 20_000, replace=False))]
-            self.src_m = _cloud(Pm)
-        self.Pm = Pm
-        fine = src_full.voxel_down_sample(length / 40)
-        Pf = np.asarray(fine.points)
-        if len(Pf) > icp_points:
-            Pf = Pf[np.sort(rng.choice(len(Pf), icp_points, replace=False))]
-        self.Pf = Pf
-        self.fine_src = _cloud(Pf)
-        self.tgt_fine = _cloud(design_points, design_normals)
+        Ps = np.asarray(self.src.points)
+        ir = _subset(len(Ps), RANSAC_POINTS, rng)
+        self.tgt_pc = _cloud(design_points).voxel_down_sample(v)
+        self.fs = _fpfh(self.src, v, ir if len(ir) < len(Ps) else None)
+        self.ft = _fpfh(self.tgt_pc, v)
+        self.src_r = _cloud(Ps[ir])
+        self.tgt = _Target.of_cloud(self.tgt_pc)
+        self.Ps = Ps[_subset(len(Ps), LOCAL_POINTS, rng)]
+        self.Pt = self.Ps[_subset(len(self.Ps), QUICK_POINTS, rng)]
         # the shape level: at voxel l the walls blur into one sheet, so ICP aligns the overall
         # surface first, before the repetitive walls can lock it onto a shifted lattice
-        self.src_l = src_full.voxel_down_sample(length)
-        self.tgt_l = _cloud(design_points).voxel_down_sample(length)
-        for pc in (self.src_l, self.tgt_l):
-            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * length, max_nn=30))
-        self.Pq = Pm if len(Pm) <= 5000 else Pm[rng.choice(len(Pm), 5000, replace=False)]
+        src_l = src_full.voxel_down_sample(L)
+        tgt_l = _cloud(design_points).voxel_down_sample(L)
+        src_l.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * L, max_nn=30))
+        tgt_l.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * L, max_nn=30))
+        self.Pl = np.asarray(src_l.points)
+        self.tgt_l = _Target.of_cloud(tgt_l)
+
+    def fitness(self, T: FloatArray) -> float:
+        """The fitness of pose ``T`` on the judging points."""
+        return evaluate(self.tree, self.Pq, T, self.tau)[0]
 
     def refine_local(self, T: FloatArray) -> tuple[FloatArray, float]:
         """A short ICP at the global voxel, judged on a few thousand points."""
         v = self.voxel
-        T = _icp(self.src, self.tgt, T, [2 * v, v], v / 2, 15)
-        return T, evaluate(self.tree, self.Pq, T, self.tau)[0]
+        T = _icp(self.Ps, self.tgt, T, [2 * v, v], v / 2, 15)
+        return T, self.fitness(T)
+
+    def refine_quick(self, T: FloatArray) -> tuple[FloatArray, float]:
+        """:meth:`refine_local` on :data:`QUICK_POINTS` points with fewer steps: a first
+        look at a restart of the lattice search."""
+        v = self.voxel
+        T = _icp(self.Pt, self.tgt, T, [2 * v, v], v / 2, 8)
+        return T, self.fitness(T)
 
     def refine(self, T: FloatArray) -> tuple[FloatArray, float]:
         """The shape level, then :meth:`refine_local`; :meth:`refine_local` alone when the
@@ -264,38 +461,44 @@ class _Levels:
         candidate ended at fitness 0).
         """
         L = self.length
-        f0 = evaluate(self.tree, self.Pq, T, self.tau)[0]
-        Ts = _icp(self.src_l, self.tgt_l, T, [6 * L, 3 * L, 1.5 * L], L, 30)
-        if evaluate(self.tree, self.Pq, Ts, self.tau)[0] >= f0:
+        f0 = self.fitness(T)
+        Ts = _icp(self.Pl, self.tgt_l, T, [6 * L, 3 * L, 1.5 * L], L, 30)
+        if self.fitness(Ts) >= f0:
             return self.refine_local(Ts)
         return max(self.refine_local(Ts), self.refine_local(T), key=lambda r: r[1])
 
     def refine_medium(self, T: FloatArray) -> tuple[FloatArray, float]:
         """ICP at l/10, judged on the medium points."""
         v = self.voxel
-        T = _icp(self.src_m, self.tgt_m, T, [v / 2, v / 4], self.tau / 2, 15)
+        T = _icp(self.Pm, self.tgt_m, T, [v / 2, v / 4], self.tau / 2, 15)
         return T, evaluate(self.tree, self.Pm, T, self.tau)[0]
 
 
 def _global_candidates(
     lv: _Levels, seed: int, seeds: int, ransac_iterations: int
 ) -> list[tuple[FloatArray, str]]:
-    """FPFH + RANSAC poses from ``seeds`` seeds, and the 4 principal-axes alignments."""
+    """FPFH + RANSAC poses from ``seeds`` seeds, and the 4 principal-axes alignments.
+
+    The feature correspondences are found once (:func:`_feature_matches`: Open3D's
+    feature matching searched them again for every seed, in a 33-dimensional k-d
+    tree: 52 s of a 40 x 30 model's 237 s).
+    """
     import open3d
 
     o3d: Any = open3d  # the bundled stubs are incomplete
 
     reg = o3d.pipelines.registration
     v = lv.voxel
+    corres = o3d.utility.Vector2iVector(
+        _feature_matches(np.asarray(lv.fs.data).T, np.asarray(lv.ft.data).T)
+    )
     cands: list[tuple[FloatArray, str]] = []
     for k in range(seeds):
         o3d.utility.random.seed(int(seed + k))
-        res = reg.registration_ransac_based_on_feature_matching(
-            lv.src,
-            lv.tgt,
-            lv.fs,
-            lv.ft,
-            True,
+        res = reg.registration_ransac_based_on_correspondence(
+            lv.src_r,
+            lv.tgt_pc,
+            corres,
             1.5 * v,
             reg.TransformationEstimationPointToPoint(False),
             3,
@@ -308,7 +511,7 @@ def _global_candidates(
         cands.append((np.asarray(res.transformation).copy(), f"ransac seed {seed + k}"))
     # principal-axes alignments: the overall shape is distinctive where the repetitive
     # strip pattern makes FPFH correspondences ambiguous
-    cands.extend(_pca_candidates(np.asarray(lv.src.points), np.asarray(lv.tgt.points)))
+    cands.extend(_pca_candidates(np.asarray(lv.src.points), np.asarray(lv.tgt_pc.points)))
     return cands
 
 
@@ -332,7 +535,9 @@ def _lattice(
     """Restart ICP from ``T`` shifted by each step while the best restart raises the fitness.
 
     The strip pattern repeats every edge, so ICP can lock onto a pose shifted by
-    whole cells.
+    whole cells. Every shifted pose gets a quick ICP on a few points
+    (:meth:`_Levels.refine_quick`); only the best :data:`LATTICE_FINALISTS` get the
+    full wall-level ICP.
     """
     for _round in range(rounds):
         if f > 0.97:
@@ -341,8 +546,9 @@ def _lattice(
         for sh in steps:
             S = np.eye(4)
             S[:3, 3] = sh
-            trials.append(lv.refine_local(S @ T))
-        Tn, fn = max(trials, key=lambda r: r[1])
+            trials.append(lv.refine_quick(S @ T))
+        best = sorted(range(len(trials)), key=lambda i: -trials[i][1])[:LATTICE_FINALISTS]
+        Tn, fn = max((lv.refine_local(trials[i][0]) for i in best), key=lambda r: r[1])
         if fn <= f + 0.01:
             break
         T, f = Tn, fn
@@ -451,7 +657,7 @@ def _final(
 
     tau = lv.tau
     t0 = time.perf_counter()
-    T = _icp(lv.fine_src, lv.tgt_fine, refined[0][0], [tau, tau / 2], tau / 4, 30)
+    T = _icp(lv.Pf, lv.tgt_fine, refined[0][0], [tau, tau / 2], tau / 4, 30)
     log.debug("fine ICP %.2f s", time.perf_counter() - t0)
     scale = 1.0
     if estimate_scale:
