@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-import solver
 import scans.register as register_mod
+import solver
 from scans import stages
 from scans.register import _feature_matches, _icp, _rigid_step, _Target, rotation_angle_deg
 from scans.simulate import simulate
