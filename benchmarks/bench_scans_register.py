@@ -101,7 +101,7 @@ def _has(rev: str, path: str) -> bool:
     return subprocess.run(["git", "cat-file", "-e", f"{rev}:{path}"], cwd=cwd).returncode == 0
 
 
-def _before(rev: str, P: np.ndarray, loaded: Any, sim: Any, seed: int) -> dict[str, float]:
+def _before(rev: str, P: np.ndarray, loaded: Any, sim: Any, seed: int) -> dict[str, Any]:
     """``register`` of git revision ``rev`` on the same points, after that revision's filter:
     the density filter's kept points when ``rev`` has ``scans/outliers.py`` (its time is
     then this code's), else Open3D's statistical filter (the pipeline before issue #17)."""
