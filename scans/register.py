@@ -359,6 +359,17 @@ def _subset(n: int, m: int, rng: np.random.Generator) -> IntArray:
     return np.sort(rng.choice(n, m, replace=False)).astype(np.int64)
 
 
+def _thin(P: FloatArray, h: float) -> IntArray:
+    """Increasing indices of one point (the first) of each occupied voxel of size ``h``:
+    the cloud at a nearly even density, in one sort of the voxel keys (Open3D's
+    ``voxel_down_sample`` at l/40 took 3 s on 2 million points)."""
+    ijk = np.floor((P - P.min(axis=0)) / h).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, first = np.unique(key, return_index=True)
+    return np.sort(first).astype(np.int64)
+
+
 class _Levels:
     """The scan and the design model at the levels of detail the search works on.
 
@@ -375,9 +386,9 @@ class _Levels:
     * medium: ``Pm`` (at most :data:`MEDIUM_POINTS` of the scan at l/10) against
       ``tgt_m`` (the design at l/10 with its averaged wall normals): judging and
       refining the finalists;
-    * fine: ``Pf`` (at most ``icp_points`` random scan points) against the whole
-      design with exact normals (``tgt_fine``, whose tree ``tree`` also measures the
-      fitness): the final pose;
+    * fine: ``Pf`` (at most ``icp_points`` random scan points, one per voxel of l/40)
+      against the whole design with exact normals (``tgt_fine``, whose tree ``tree``
+      also measures the fitness): the final pose;
     * ``Pq``: at most :data:`JUDGE_POINTS` of ``Pm`` judge the candidates.
 
     ``rng`` draws the subsets in this order: medium, fine, judging, RANSAC, local,
@@ -412,8 +423,10 @@ class _Levels:
         self.tgt_m = _Target.of_cloud(
             _cloud(design_points, design_normals).voxel_down_sample(L / 10)
         )
-        # a random subset, not a voxel cloud at l/40: that took 3 s on 2 million points
-        self.Pf = np.ascontiguousarray(scan[_subset(len(scan), icp_points, rng)])
+        # even density (as a voxel cloud at l/40), so the coverage's radius from the spacing
+        # holds: a random subset of 2 million points read a full scan as 0.970 covered
+        fine = scan[_thin(scan, L / 40)]
+        self.Pf = np.ascontiguousarray(fine[_subset(len(fine), icp_points, rng)])
         self.Pq = self.Pm[_subset(len(self.Pm), JUDGE_POINTS, rng)]
         # the global level: features of a bounded subset, neighbourhoods from the whole cloud
         self.src = src_full.voxel_down_sample(v)
