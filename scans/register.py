@@ -8,6 +8,17 @@ optionally followed by a scale estimate. The *ambiguity* is the fitness of the
 best candidate whose pose is clearly different from the winner (a symmetric
 flip that fits as well is a warning sign).
 
+Scale (issue #17 item 6): every level of the search works on a scan cloud of
+bounded size (voxel clouds capped by seeded random subsets, :class:`_Levels`),
+so the search costs about the same for 10^5 and 2 x 10^6 points; the feature
+correspondences are found once for all RANSAC seeds (:func:`_feature_matches`);
+ICP is this module's own robust point-to-plane Gauss-Newton (:func:`_icp`) on
+k-d trees built once per design level (Open3D's ``registration_icp`` rebuilds
+the target's tree on every call); the lattice search takes a quick look at every
+shifted pose and refines only the best few; the full-resolution ICP runs once,
+on at most ``icp_points`` points. The scan's cost is linear (voxel clouds, one
+sort for the l/40 thinning); the design's levels grow with the model.
+
 All lengths are mm; the scan has been converted to mm before. ``transform``
 maps scan coordinates (mm) into the design frame: ``x_design = s R x + t``.
 """
@@ -594,7 +605,10 @@ def _search(
     Returns the candidates best first.
     """
     c = design_points.mean(axis=0)
-    _, _, axes = np.linalg.svd(design_points - c, full_matrices=False)
+    X = design_points - c
+    # the principal axes (rows, by decreasing variance) from the 3 x 3 scatter matrix: an
+    # SVD of the dense walls themselves took 0.15 s on a 40 x 30 model
+    axes = np.linalg.eigh(X.T @ X)[1][:, ::-1].T
     steps = lattice_steps(axes, lv.length, lattice_vectors)
     t0 = time.perf_counter()
     T_best, f_best = _lattice(lv, steps, refined[0][0], refined[0][1], rounds)
