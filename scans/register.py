@@ -48,9 +48,9 @@ WORKERS = 1
 #: width (the level's resolution: l at the shape level, 0.0033 l at the final one).
 ICP_STEP = 0.01
 #: FPFH + RANSAC use the features of at most this many scan points (at the global voxel).
-RANSAC_POINTS = 10_000
+RANSAC_POINTS = 5_000
 #: The wall-level ICP of every candidate uses at most this many scan points.
-LOCAL_POINTS = 8_000
+LOCAL_POINTS = 5_000
 #: The lattice search's quick look at a shifted pose uses at most this many of them ...
 QUICK_POINTS = 2_000
 #: ... and refines the best this many with all of them.
