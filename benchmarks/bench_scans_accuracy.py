@@ -66,6 +66,10 @@ MODELS = ("quad", "hex", "quad10", "hex10")
 TARGETS = ("accuracy", "noise", "perfect", "confidence", "outliers", "mismatch", "large")
 #: nodes off by more than this (relative to l) should be flagged uncertain
 BAD_NODE = 0.01
+#: pass the strips' plate thickness to the analysis (``--no-thickness`` turns it off)
+THICKNESS = True
+#: ``--max-node-sigma`` for the analyses (None: the default)
+MAX_SIGMA: float | None = None
 
 
 def design(model: str) -> solver.CMesh:
@@ -97,6 +101,7 @@ class Scan:
     sph: float  # true sphericity std / l
     l: float
     mesh: solver.CMesh | None = None  # the true as-built mesh (for the found-subset truth)
+    thickness: float = 0.0  # the plates' thickness, mm (what a user knows of the strips)
 
 
 def make_scan(
@@ -129,7 +134,7 @@ def make_scan(
                         cut=0.1)  # fmt: skip
     t = p.truth
     return Scan(p.points, t.nodes, t.transform, t.edge_std_rel, t.sphericity_std_rel, t.l,
-                t.as_built)  # fmt: skip
+                t.as_built, float(p.truth.parameters["thickness"]) * t.l)  # fmt: skip
 
 
 def _get(d: dict[str, Any], *keys: str) -> Any:
@@ -169,7 +174,9 @@ def analyse(
 
     t0 = time.perf_counter()
     try:
-        rep = analyze(scan.points, mesh, seed=0, units="auto", joint_heights=joint_heights)
+        rep = analyze(scan.points, mesh, seed=0, units="auto", joint_heights=joint_heights,
+                      thickness=scan.thickness if THICKNESS else 0.0,
+                      **({"max_sigma_rel": MAX_SIGMA} if MAX_SIGMA else {}))  # fmt: skip
     except (ScanError, solver.MeshError) as e:
         # a MeshError out of analyze is a failure of the analysis, not a refusal: say so
         status = "refused" if isinstance(e, ScanError) else f"error ({type(e).__name__})"
@@ -542,6 +549,17 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--models", default=",".join(MODELS))
     ap.add_argument("--targets", default=",".join(TARGETS))
     ap.add_argument("--json", default=None, help="also write every run here")
+    ap.add_argument(
+        "--no-thickness",
+        action="store_true",
+        help="do not tell the analysis the plates' thickness (plates only)",
+    )
+    ap.add_argument(
+        "--max-node-sigma",
+        type=float,
+        default=None,
+        help="the analyses' max_sigma_rel (default: the analysis default)",
+    )
     ap.add_argument("--local-heights", action="store_true",
                     help="heights from 0.3 l around each hinge only (no joint fit)")  # fmt: skip
     return ap
@@ -591,6 +609,8 @@ def main(argv: list[str] | None = None) -> int:
         return _child(argv[1:])
     ap = _parser()
     a = ap.parse_args(argv)
+    global THICKNESS, MAX_SIGMA
+    THICKNESS, MAX_SIGMA = not a.no_thickness, a.max_node_sigma
     a.points = a.points or (150_000 if a.quick else 250_000)
     seeds = _seeds(a.seeds or ("0-1" if a.quick else "0-19"))
     sims = ["simple", "plates"] if a.sim == "both" else [a.sim]

@@ -45,7 +45,7 @@ from .stages import (
     set_threads,
 )
 from .tolerance import DEFAULT_TOLERANCE, check_tolerance
-from .uncertainty import MAX_SIGMA_REL, check_max_sigma
+from .uncertainty import MAX_SIGMA_REL, check_max_sigma, check_thickness
 
 __all__ = [
     "REPORT_FORMAT",
@@ -85,6 +85,7 @@ def analyze(
     joint_heights: bool = True,
     tolerance: tuple[float, float] = DEFAULT_TOLERANCE,
     max_sigma_rel: float = MAX_SIGMA_REL,
+    thickness: float = 0.0,
 ) -> ScanReport:
     """Analyse a scan of a built model against its design (§6.2).
 
@@ -112,7 +113,13 @@ def analyze(
         standard deviations, §6.2: ``(0.045, 0.03)``); ``ScanReport.tolerance``.
     max_sigma_rel : found nodes whose largest standard deviation (from the fits'
         covariance, :mod:`scans.uncertainty`) exceeds this times l are reported
-        ``uncertain`` and left out of the statistics (default 0.01).
+        ``uncertain`` and left out of the statistics (default
+        :data:`scans.uncertainty.MAX_SIGMA_REL`).
+    thickness : plate thickness of the strips, mm (0: walls seen as one surface). A
+        scanner sees one or both faces of a plate, half the thickness off its
+        mid-surface; with the thickness each wall's mid-surface is fitted from its
+        faces (:func:`scans.nodes.two_faces`), where only one face is seen the
+        unknown side is in the node's covariance.
 
     Raises
     ------
@@ -125,6 +132,7 @@ def analyze(
     check_fitness(min_fitness)
     tol = check_tolerance(tolerance)
     check_max_sigma(max_sigma_rel)
+    check_thickness(thickness)
     set_threads(threads)
     loaded = load(
         scan, design, units=units, surface=surface, width=width, max_points=max_points, seed=seed
@@ -144,6 +152,7 @@ def analyze(
         min_confidence=min_confidence,
         joint_heights=joint_heights,
         max_sigma_rel=max_sigma_rel,
+        thickness=thickness,
     )
     try:
         measured = measure(

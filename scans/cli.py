@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -113,6 +114,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         f"(default {MAX_SIGMA_REL:g})",
     )
     a.add_argument(
+        "--thickness",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="plate thickness of the strips in mm: each wall's mid-surface is fitted from the "
+        "one or two faces the scan shows (default 0: walls seen as one surface)",
+    )
+    a.add_argument(
         "--max-points",
         type=int,
         default=2_000_000,
@@ -164,6 +173,8 @@ def run_analyze(args: argparse.Namespace) -> int:
         raise ScanError(
             f"--max-node-sigma must be a positive number, got {args.max_node_sigma!r}"
         ) from None
+    if not (math.isfinite(args.thickness) and args.thickness >= 0):
+        raise ScanError(f"--thickness must be a non-negative number of mm, got {args.thickness!r}")
     check_out_dir(args.out, (args.scan, args.design))  # before the analysis runs
     try:
         rep = analyze(
@@ -178,6 +189,7 @@ def run_analyze(args: argparse.Namespace) -> int:
             max_points=args.max_points,
             tolerance=tolerance,
             max_sigma_rel=args.max_node_sigma,
+            thickness=args.thickness,
         )
     except RegistrationError as exc:
         if args.json:

@@ -152,7 +152,8 @@ def _hinge_plane(
     u_dir: FloatArray,
     twist: tuple[FloatArray, FloatArray] | None = None,
     floor: float = 0.0,
-) -> tuple[FloatArray, float, float]:
+    half: float = 0.0,
+) -> tuple[FloatArray, float, float, float]:
     """The wall's tangent plane at the guessed hinge, from a bilinear (twisted) fit.
 
     A strip wall is a twisted quad, so its best-fit plane is turned about the
@@ -163,11 +164,15 @@ def _hinge_plane(
     the twist rate ``k = <n(w) - n(v), z> / <w - v, u>`` (Def. 2.1) instead of
     fitting it, which avoids extrapolating c to the hinge with a free slope.
 
-    Returns the unit normal, the offset and the variance of the offset at the
-    guessed hinge point (mm²): ``σ² [(AᵀA)⁻¹]₀₀`` of the linear fit, σ the robust
-    rms of its residuals (at least ``floor``). The points the wall actually has
-    set it: few points, or points only far from the hinge or only on one side
-    of it, make the extrapolation to the hinge uncertain.
+    Returns the unit normal, the offset, the variance of the offset at the
+    guessed hinge point (mm²) and the noise σ (mm): ``σ² [(AᵀA)⁻¹]₀₀`` of the
+    linear fit, σ the robust rms of its residuals (at least ``floor``). The
+    points the wall actually has set it: few points, or points only far from
+    the hinge or only on one side of it, make the extrapolation to the hinge
+    uncertain. A plate of thickness ``2 half`` (``half > 0``) shows one or both
+    of its faces, ``± half`` off its mid-surface: :func:`two_faces` moves the
+    plane to the mid-surface where both faces are seen, takes σ within a face,
+    and adds ``half²`` to the variance where only one is (which one is unknown).
     """
     et = d0 - (d0 @ m) * m
     et /= np.linalg.norm(et)
@@ -186,20 +191,88 @@ def _hinge_plane(
         rhs = z
     # normal equations: (AᵀA)⁻¹ gives the fit and its covariance at once (3 or 4 unknowns)
     try:
-        Ainv = np.linalg.inv(A.T @ A)
+        Ainv = np.asarray(np.linalg.inv(A.T @ A), dtype=np.float64)
         p = np.asarray(Ainv @ (A.T @ rhs), dtype=np.float64)
         v00 = float(Ainv[0, 0])
     except np.linalg.LinAlgError:
+        Ainv = np.full((A.shape[1], A.shape[1]), np.nan)
         p = np.asarray(np.linalg.lstsq(A, rhs, rcond=None)[0], dtype=np.float64)
         v00 = np.inf
+    extra = 0.0
+    if half > 0 and np.isfinite(v00):
+        faces = two_faces(A, Ainv, rhs, p, half, floor)
+        p, sig, extra = faces.params, faces.sigma, faces.bias_var
+    else:
+        sig = max(1.4826 * _median(np.abs(rhs - A @ p)), floor)
     a, b, c = p[0], p[1], p[2]
     n = m - b * eu - c * et
     n /= np.linalg.norm(n)
-    sig = max(1.4826 * _median(np.abs(rhs - A @ p)), floor)
-    var = sig**2 * v00
+    var = sig**2 * v00 + extra
     if not np.isfinite(var) or var < 0:
         var = np.inf
-    return n, float(n @ (c0 + a * m)), var
+    return n, float(n @ (c0 + a * m)), var, sig
+
+
+class Faces(NamedTuple):
+    """:func:`two_faces`: a plate's mid-surface fitted to the points of its faces."""
+
+    params: FloatArray  # the linear fit's parameters of the mid-surface
+    sigma: float  # noise within a face, mm
+    bias_var: float  # variance of the mid-surface left by an unknown face, mm²
+    share: float  # share of the points on the face at +half (0 or 1: one face seen)
+
+
+#: A face counts as seen when it holds at least this share of a wall's points (and 5 points).
+MIN_FACE_SHARE = 0.1
+
+
+def two_faces(
+    A: FloatArray,
+    Ainv: FloatArray,
+    z: FloatArray,
+    params: FloatArray,
+    half: float,
+    floor: float = 0.0,
+    iters: int = 15,
+) -> Faces:
+    """The mid-surface ``z = A x`` of a plate of thickness ``2 half`` from its face points.
+
+    A scanner sees one or both faces, ``± half`` off the mid-surface; where the
+    two are seen unevenly along the wall (one face hidden near a hinge, say) a
+    least-squares fit ``params`` of all points is tilted and shifted towards the
+    face with more points. EM on a two-face mixture: each point's face
+    probability from its residual (two Gaussians of a common σ at ``± half``),
+    then the mid-surface by least squares of the points moved onto it
+    (``z - half (2γ - 1)``; ``Ainv = (AᵀA)⁻¹``). Where both faces hold at least
+    :data:`MIN_FACE_SHARE` of the points that is the fit; where one face is
+    seen, the mid-surface lies ``half`` to one side of it, which one is unknown:
+    the fit stays on the face (``params``) with ``bias_var = half²``.
+    """
+    n = len(z)
+    x = np.asarray(params, dtype=np.float64)
+    r = z - A @ x
+    s2 = max(float(np.var(r)) - half**2, floor**2, (0.05 * half) ** 2)
+    p = 0.5
+    for _ in range(iters):
+        dp, dm = r - half, r + half
+        lp = -0.5 * dp**2 / s2 + math.log(max(p, 1e-12))
+        lm = -0.5 * dm**2 / s2 + math.log(max(1 - p, 1e-12))
+        g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
+        p_new = float(np.mean(g))
+        s2 = max(float(np.mean(g * dp**2 + (1 - g) * dm**2)), floor**2, (0.05 * half) ** 2)
+        x_new = np.asarray(Ainv @ (A.T @ (z - half * (2 * g - 1))), dtype=np.float64)
+        moved = float(np.max(np.abs(x_new - x))) if len(x) else 0.0
+        x, p = x_new, p_new
+        r = z - A @ x
+        if moved < 1e-4 * half:
+            break
+    k = min(p, 1 - p)
+    if k >= MIN_FACE_SHARE and k * n >= 5:
+        return Faces(x, math.sqrt(s2), 0.0, p)
+    # one face seen: the plain fit lies on it; its noise is the spread about that fit
+    r0 = z - A @ params
+    s0 = max(1.4826 * _median(np.abs(r0)), floor)
+    return Faces(np.asarray(params, dtype=np.float64), s0, half**2, 1.0 if p > 0.5 else 0.0)
 
 
 def _band_objective(
@@ -339,6 +412,7 @@ class _Window:
     min_points: int
     min_sin2: float
     fixed_twist: bool
+    half_thickness: float = 0.0
 
     @classmethod
     def make(
@@ -350,6 +424,7 @@ class _Window:
         min_points: int,
         min_angle_deg: float,
         fixed_twist: bool,
+        thickness: float = 0.0,
     ) -> _Window:
         walls = surface == "walls"
         return cls(
@@ -364,6 +439,7 @@ class _Window:
             min_points=min_points,
             min_sin2=float(np.sin(np.radians(min_angle_deg) / 2) ** 2),
             fixed_twist=fixed_twist,
+            half_thickness=0.5 * thickness,
         )
 
     @property
@@ -451,8 +527,10 @@ def _wall_fits(
         if nk @ M[k] < 0:
             nk = -nk
         tw = (ends[0][k] - c0, ends[1][k]) if win.fixed_twist else None
-        nk, ck, var = _hinge_plane(Xk[keep], nk, c0, d0, U[k], tw, floor=1e-4 * win.length)
-        fits.append(_Wall(k, nk, ck, Xk[keep], sig, var))
+        nk, ck, var, sig_k = _hinge_plane(
+            Xk[keep], nk, c0, d0, U[k], tw, floor=1e-4 * win.length, half=win.half_thickness
+        )
+        fits.append(_Wall(k, nk, ck, Xk[keep], sig_k if win.half_thickness > 0 else sig, var))
     return fits
 
 
@@ -478,7 +556,8 @@ def _hinge_line(
         return None
     d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
     mu = 1e-3
-    b = (Nk * (w * np.array([f.offset for f in fits]))[:, None]).sum(axis=0)
+    offsets = np.array([f.offset for f in fits])
+    b = (Nk * (w * offsets)[:, None]).sum(axis=0)
     c_ref = c0 + win.t_mid * d0
     Mreg = A + mu * np.outer(d, d)
     x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
@@ -486,8 +565,26 @@ def _hinge_line(
     S = (Nk * (w**2 * var)[:, None]).T @ Nk
     Minv = np.linalg.inv(Mreg)
     Pd = np.eye(3) - np.outer(d, d)
-    C = Pd @ Minv @ S @ Minv @ Pd
+    C = Pd @ Minv @ S @ Minv @ Pd * misfit_factor(Nk @ x0 - offsets, var)
     return d, x0, 0.5 * (C + C.T)
+
+
+def misfit_factor(r: FloatArray, var: FloatArray) -> float:
+    """The a-posteriori variance factor of a node's hinge line from its walls' residuals.
+
+    ``r`` (k,) are the distances of the hinge point from the k wall planes, ``var``
+    their variances (mm²). Two walls fix the line in the plane across the hinge;
+    each further wall is a check: with ``k - 2`` degrees of freedom the walls
+    agree as their noise predicts when ``χ² = Σ r_k² / var_k`` is about ``k - 2``.
+    A wall that is off by more (points of a neighbouring wall, a bent or one-sided
+    plate, a gap, a wall seen only in part) raises χ²; the covariance is scaled by
+    ``max(1, χ² / (k - 2))`` (1 for two walls: nothing to check).
+    """
+    dof = len(r) - 2
+    if dof < 1:
+        return 1.0
+    chi2 = float(np.sum(r**2 / np.maximum(var, 1e-300)))
+    return max(1.0, chi2 / dof)
 
 
 def _node_height(
@@ -629,6 +726,7 @@ def recover_nodes(
     min_angle_deg: float = 8.0,
     fixed_twist: bool = True,
     tree: Any = None,
+    thickness: float = 0.0,
 ) -> NodeFit:
     """Fit every node's hinge line and height from the scan ``points`` (design frame).
 
@@ -643,6 +741,8 @@ def recover_nodes(
     passes : each pass starts from the nodes of the one before (missing ones from the design).
     min_angle_deg : walls closer in angle than this do not fix a hinge line.
     fixed_twist : take each wall's twist from the guessed ends (:func:`_hinge_plane`).
+    thickness : plate thickness of the walls, mm (0: walls seen as one surface; else
+        each wall's mid-surface from its one or two faces, :func:`two_faces`).
     tree : a ``scipy.spatial.cKDTree`` of ``points`` if the caller has one.
     """
     from scipy.spatial import cKDTree
@@ -650,7 +750,9 @@ def recover_nodes(
     V0 = mesh.vertices
     if tree is None:
         tree = cKDTree(points)
-    win = _Window.make(delta, length, surface, radius, min_points, min_angle_deg, fixed_twist)
+    win = _Window.make(
+        delta, length, surface, radius, min_points, min_angle_deg, fixed_twist, thickness
+    )
     pos = V0.copy()
     dirs = normalize(np.asarray(normals, dtype=np.float64)).copy()
     fit: NodeFit | None = None

@@ -135,6 +135,7 @@ def nodes_section(recovered: RecoveredNodes, measured: AsBuiltMetrics) -> dict[s
         "missing": [{"node": int(v), "reason": fit.reason[v]} for v in np.flatnonzero(~found)],
         "uncertain": int((found & ~certain).sum()),
         "max_sigma_rel": recovered.max_sigma_rel,
+        "thickness": recovered.thickness,
         "min_confidence": recovered.min_confidence,
         "heights": recovered.heights,
         "confidence": {

@@ -47,6 +47,7 @@ from .register import register as register_points
 from .uncertainty import (
     MAX_SIGMA_REL,
     check_max_sigma,
+    check_thickness,
     confidence,
     is_uncertain,
     max_sigma,
@@ -119,6 +120,7 @@ class RecoveredNodes:
     min_confidence : nodes whose fit quality was lower were reported missing.
     max_sigma_rel : found nodes whose largest standard deviation exceeds this times l
         are ``uncertain``: reported, but left out of the statistics.
+    thickness : the strips' plate thickness the wall fits assumed, mm (0: one surface).
     """
 
     fit: NodeFit
@@ -128,6 +130,7 @@ class RecoveredNodes:
     heights: str
     min_confidence: float
     max_sigma_rel: float = MAX_SIGMA_REL
+    thickness: float = 0.0
 
     @property
     def transform(self) -> FloatArray:
@@ -309,6 +312,7 @@ def _fit_nodes(
     min_confidence: float,
     joint: bool,
     max_sigma_rel: float = MAX_SIGMA_REL,
+    thickness: float = 0.0,
 ) -> tuple[NodeFit, NDArray[np.bool_], list[str]]:
     """Local node fits, good ones kept, heights refined jointly when ``joint``.
 
@@ -332,6 +336,7 @@ def _fit_nodes(
         surface=model.surface,
         radius=radius,
         tree=tree,
+        thickness=thickness,
     )
     low = fit.found & (fit.confidence < min_confidence)
     found = fit.found & ~low
@@ -364,6 +369,7 @@ def recover(
     min_confidence: float = 0.3,
     joint_heights: bool = True,
     max_sigma_rel: float = MAX_SIGMA_REL,
+    thickness: float = 0.0,
 ) -> RecoveredNodes:
     """Stage 3: the as-built nodes and hinge directions, in the design frame.
 
@@ -371,7 +377,9 @@ def recover(
     loaded points, registered; nodes of low fit quality are reported missing;
     every found node gets a covariance from its fits and a confidence from it,
     and is ``uncertain`` when its largest standard deviation exceeds
-    ``max_sigma_rel * l`` (:mod:`scans.uncertainty`); with ``joint_heights``
+    ``max_sigma_rel * l`` (:mod:`scans.uncertainty`); with ``thickness`` (mm) each
+    wall's mid-surface comes from its one or two faces (:func:`scans.nodes.two_faces`);
+    with ``joint_heights``
     (walls only) the heights of the certain nodes are refined jointly
     (:func:`scans.heights.refine_heights`). The certain nodes are then rigidly
     best-fitted onto the design nodes (this fixes ICP's weak normal direction).
@@ -381,11 +389,12 @@ def recover(
     ScanError : fewer than 3 nodes were recovered with certainty, or a bad option.
     """
     check_max_sigma(max_sigma_rel)
+    check_thickness(thickness)
     model = loaded.model
     T = registration.transform
     joint = model.surface == "walls" and joint_heights
     fit, found, reasons = _fit_nodes(
-        model, _apply(T, loaded.points), radius, min_confidence, joint, max_sigma_rel
+        model, _apply(T, loaded.points), radius, min_confidence, joint, max_sigma_rel, thickness
     )
     certain = found & fit.certain
     if certain.sum() < 3:
@@ -418,4 +427,6 @@ def recover(
     )
     points = _apply(Tp, _apply(T, loaded.kept))
     heights = "joint" if joint else "local"
-    return RecoveredNodes(fit, T, Tp, points, heights, min_confidence, max_sigma_rel)
+    return RecoveredNodes(
+        fit, T, Tp, points, heights, min_confidence, max_sigma_rel, float(thickness)
+    )

@@ -268,3 +268,10 @@ def check_max_sigma(max_sigma_rel: float) -> None:
         raise ScanError(f"`max_sigma_rel` must be a positive number, got {max_sigma_rel!r}")
     if max_sigma_rel <= 0:
         raise ScanError(f"`max_sigma_rel` must be a positive number, got {max_sigma_rel!r}")
+
+
+def check_thickness(thickness: float) -> None:
+    """ScanError unless ``thickness`` (mm) is a non-negative number."""
+    ok = isinstance(thickness, (int, float)) and math.isfinite(thickness) and thickness >= 0
+    if not ok:
+        raise ScanError(f"`thickness` must be a non-negative number of mm, got {thickness!r}")
