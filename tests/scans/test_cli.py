@@ -252,3 +252,23 @@ def test_max_node_sigma_reaches_the_analysis_and_bad_values_are_refused(
     (tmp_path / "x").mkdir()
     rc, _ = _analyze_cli(tmp_path / "x", "--max-node-sigma", "0")
     assert rc == 2 and "--max-node-sigma" in capsys.readouterr().err
+
+
+def test_thickness_reaches_the_analysis_and_bad_values_are_refused(
+    small_quad_stages, tmp_path, capsys, monkeypatch
+):
+    from scans.report import report
+
+    s = small_quad_stages
+    rep = report(s.loaded, s.registration, s.nodes, s.measured, tolerance=(1.0, 1.0))
+    seen = _cli_with_report(monkeypatch, rep)
+    rc, _ = _analyze_cli(tmp_path, "--thickness", "0.3")
+    assert rc == 0 and seen["thickness"] == 0.3
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["nodes"]["thickness"] == 0.0
+    capsys.readouterr()
+    for bad in ("-1", "nan"):
+        (tmp_path / bad).mkdir()
+        rc, out = _analyze_cli(tmp_path / bad, "--thickness", bad)
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and "--thickness" in err and len(err.splitlines()) == 1
+        assert not out.exists()

@@ -1,0 +1,153 @@
+"""Plate thickness and model misfit in the node uncertainty (issue #17): closed forms,
+synthetic walls with a known bias, and the plates simulator's truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import solver
+from scans import stages
+from scans.asbuilt import measure
+from scans.nodes import MIN_FACE_SHARE, _fit_node, _Window, misfit_factor, two_faces
+from scans.register import Registration
+from scans.simulate_plates import simulate_plates
+from scans.uncertainty import node_sigmas
+
+L = 20.0
+DELTA = 0.25 * L
+SIGMA = 0.0025 * L
+HALF = 0.005 * L  # a plate of thickness 0.01 l
+
+
+def _design_matrix(rng, n):
+    u = rng.uniform(0.03 * L, 0.3 * L, n)
+    t = rng.uniform(-DELTA, DELTA, n)
+    return np.column_stack([np.ones(n), u, t]), u
+
+
+def test_two_faces_finds_the_mid_surface_of_faces_seen_unevenly():
+    # the mid-surface z = 0.1 + 0.02 u; face +half seen only far from the hinge, face
+    # -half everywhere: a plain fit is shifted and tilted, the two-face fit is not
+    rng = np.random.default_rng(3)
+    A, u = _design_matrix(rng, 600)
+    x_true = np.array([0.1, 0.02, 0.0])
+    face = np.where((u > 0.15 * L) & (rng.random(600) < 0.7), 1.0, -1.0)
+    z = A @ x_true + HALF * face + 0.3 * HALF * rng.standard_normal(600)
+    Ainv = np.linalg.inv(A.T @ A)
+    plain = Ainv @ (A.T @ z)
+    assert abs(plain[0] - x_true[0]) > 0.4 * HALF  # biased by the uneven faces
+    f = two_faces(A, Ainv, z, plain, HALF, floor=1e-4 * L)
+    assert f.params[0] == pytest.approx(x_true[0], abs=0.1 * HALF)
+    assert f.params[1] == pytest.approx(x_true[1], abs=0.003)
+    assert f.bias_var == 0.0 and MIN_FACE_SHARE < f.share < 1 - MIN_FACE_SHARE
+    assert f.sigma == pytest.approx(0.3 * HALF, rel=0.15)  # the noise within a face
+
+
+def test_one_face_stays_on_the_face_with_the_unknown_side_in_its_variance():
+    rng = np.random.default_rng(4)
+    A, _ = _design_matrix(rng, 300)
+    z = 0.2 + HALF + 0.3 * HALF * rng.standard_normal(300)  # only the face at +half
+    Ainv = np.linalg.inv(A.T @ A)
+    plain = Ainv @ (A.T @ z)
+    f = two_faces(A, Ainv, z, plain, HALF)
+    np.testing.assert_allclose(f.params, plain)
+    assert f.bias_var == pytest.approx(HALF**2)  # the mid-surface is half a thickness away
+    assert f.share in (0.0, 1.0)
+
+
+def test_misfit_factor_is_the_chi_squared_per_degree_of_freedom():
+    var = np.array([1.0, 4.0, 1.0, 0.25])
+    r = np.array([1.0, 2.0, 3.0, 0.5])  # chi2 = 1 + 1 + 9 + 1 = 12 on 2 dof
+    assert misfit_factor(r, var) == pytest.approx(6.0)
+    assert misfit_factor(r[:2], var[:2]) == 1.0  # two walls: nothing to check
+    assert misfit_factor(0.1 * r, var) == 1.0  # never below 1
+
+
+def _node(rng, shift=0.0):
+    """Four walls of two strips crossing at 60 degrees; wall 0's points offset by ``shift``."""
+    a = math.radians(60.0)
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
+                     [-math.cos(a), -math.sin(a), 0]], dtype=float)  # fmt: skip
+    pts = []
+    for k, U in enumerate(dirs):
+        u = rng.uniform(0.03 * L, 0.3 * L, 250)
+        t = rng.uniform(-DELTA, DELTA, 250)
+        m = np.cross([0.0, 0.0, 1.0], U)
+        P = u[:, None] * U + t[:, None] * np.array([0.0, 0.0, 1.0])
+        P = P + (shift if k == 0 else 0.0) * m
+        pts.append(P + SIGMA * rng.standard_normal(P.shape))
+    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True)
+    d = np.array([0.0, 0.0, 1.0])
+    node = _fit_node(np.concatenate(pts), np.zeros(3), d, (L * dirs, np.tile(d, (4, 1))),
+                     0.03 * L, win)  # fmt: skip
+    assert not isinstance(node, str), node
+    return node
+
+
+def test_a_wall_off_its_node_makes_the_node_as_uncertain_as_it_is_off():
+    # a wall 0.01 l off (points of a neighbouring wall, a bent plate) moves the node across
+    # its hinge; the walls no longer agree, and the covariance grows to cover the error
+    d = np.array([[0.0, 0.0, 1.0]])
+    out = {}
+    for shift in (0.0, 0.01 * L):
+        err, pred = [], []
+        for seed in range(20):
+            node = _node(np.random.default_rng(seed), shift)
+            s = node_sigmas(node.covariance[None], d)[0]
+            err.append(float(np.linalg.norm(node.position[:2])))
+            pred.append(float(np.hypot(s[0], s[1])))
+        out[shift] = (np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.square(pred))))
+    (e0, p0), (e1, p1) = out[0.0], out[0.01 * L]
+    assert e1 > 5 * e0  # the bias is real
+    assert e1 / p1 == pytest.approx(1.0, abs=0.3)  # and the sigma says so
+    # noise alone: the sigma stays at the noise (the factor is never below 1, so at most a
+    # little above it)
+    assert 0.5 < e0 / p0 < 1.2
+
+
+# ------------------------------------------------------------ the plates simulator
+def _perfect_plates(thickness_mm):
+    design = solver.demo_mesh(rows=12, cols=10)
+    sim = simulate_plates(design, seed=5, points=100_000, edge_std=0.0, sphericity_std=0.0,
+                          units="mm")  # fmt: skip
+    loaded = stages.load(sim.points, design)
+    T = np.linalg.inv(sim.truth.transform)
+    reg = Registration(T, 1.0, 1.0, 0.0, 1.0, 0.0, 0.05 * L, L / 4)
+    rec = stages.recover(loaded, reg, thickness=thickness_mm)
+    return sim, rec, measure(loaded.model, rec.fit, seed=0)
+
+
+@pytest.fixture(scope="module")
+def plates_runs():
+    thick = 0.01 * L  # the simulator's default plate thickness, 0.01 l
+    return {"without": _perfect_plates(0.0), "with": _perfect_plates(thick)}
+
+
+def test_a_perfect_plates_build_reads_no_edge_deviation_with_the_thickness(plates_runs):
+    sim, rec, me = plates_runs["with"]
+    assert sim.truth.edge_std_rel < 1e-12  # a perfect build
+    assert rec.thickness == pytest.approx(0.2)
+    el = me.edge_length
+    assert el["std_rel"] <= 0.0005
+    # what is left is noise, and the propagated noise says how much
+    assert el["noise_rel"] == pytest.approx(el["std_rel_raw"], rel=0.3)
+    # without the thickness the walls' faces, seen unevenly, put the nodes off across
+    # their hinges: the raw spread is three times larger
+    _, _, me0 = plates_runs["without"]
+    assert me0.edge_length["std_rel_raw"] > 2 * el["std_rel_raw"]
+
+
+def test_plates_node_errors_across_the_hinge_fall_with_the_thickness(plates_runs):
+    rms = {}
+    for key, (sim, rec, _) in plates_runs.items():
+        f = rec.fit
+        M = rec.transform @ sim.truth.transform
+        truth = sim.truth.nodes @ M[:3, :3].T + M[:3, 3]
+        e = f.positions - truth
+        eh = np.einsum("ij,ij->i", e, f.directions)
+        across = np.linalg.norm(e - eh[:, None] * f.directions, axis=1)[f.certain]
+        rms[key] = float(np.sqrt(np.mean(across**2))) / L
+    assert rms["with"] < 0.7 * rms["without"]
