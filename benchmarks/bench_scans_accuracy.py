@@ -205,13 +205,25 @@ def analyse(
         "sph_raw": _get(r, "sphericity", "std_rel_raw"),
         "sph_ci": _get(r, "sphericity", "std_rel_ci95"),
         "truth": [scan.edge, scan.sph],
-        "truth_found": subset_truth(scan, f) if nodes else None,
+        # the statistics use the certain nodes (found, not uncertain): the truth on those
+        "truth_found": subset_truth(scan, f & ~np.array([bool(int(u or 0)) for u in unc]))
+        if nodes
+        else None,
         "uncertain_count": _get(r, "nodes", "uncertain"),
         "mismatch": _get(r, "registration", "mismatch"),
         "node_err": err[f].tolist(),
         "confidence": [float(row["confidence"]) for row, ok in zip(nt, f, strict=True) if ok],
         "uncertain": [u for u, ok in zip(unc, f, strict=True) if ok],
+        "sigmas": [
+            [_num(row.get(k)) / scan.l for k in ("sigma_along", "sigma_across", "sigma_hinge")]
+            for row, ok in zip(nt, f, strict=True)
+            if ok
+        ],  # fmt: skip
     }
+
+
+def _num(x: Any) -> float:
+    return float("nan") if x is None or x == "" else float(x)
 
 
 # ------------------------------------------------------------------ printing
@@ -297,7 +309,7 @@ def runs_table(title: str, rows: list[dict[str, Any]]) -> None:
                     _fmt(float(np.sqrt(np.mean(err**2))) if len(err) else None)])  # fmt: skip
     _table(title, ["sim", "model", "seed", "scan units", "nodes found",
                    "edge std/l measured (truth, dev)", "sphericity std/l measured (truth, dev)",
-                   "truth on the found nodes: edge, sph (dev)", "node RMS / l"], out)  # fmt: skip
+                   "truth on the certain nodes: edge, sph (dev)", "node RMS / l"], out)  # fmt: skip
 
 
 def _devs(rs: list[dict[str, Any]], key: str, i: int) -> list[float]:
@@ -381,20 +393,42 @@ def confidence_table(rows: list[dict[str, Any]]) -> None:
         rho = _spearman(conf, err)
         auc = _auc(-conf, bad)
         unc_l = [u for r in ok for u in r["uncertain"]]
-        caught = None
-        if unc_l and all(u is not None for u in unc_l) and bad.any():
+        caught = good_flagged = precision = None
+        if unc_l and all(u is not None for u in unc_l):
             unc = np.array([bool(int(u)) for u in unc_l])
-            caught = float(np.mean(unc[bad]))
+            caught = float(np.mean(unc[bad])) if bad.any() else None
+            good_flagged = float(np.mean(unc[~bad])) if (~bad).any() else None
+            precision = float(np.mean(bad[unc])) if unc.any() else None
         out.append([sim, model, len(err), int(bad.sum()),
                     f"{100 * bad.mean():.1f} %" if len(err) else "n/a",
-                    _fmt(rho, "+.2f"), _fmt(auc, ".2f"),
+                    _fmt(rho, "+.2f"), _fmt(_ceiling(ok, conf), "+.2f"), _fmt(auc, ".2f"),
                     "n/a" if caught is None else f"{100 * caught:.0f} %",
+                    "n/a" if good_flagged is None else f"{100 * good_flagged:.1f} %",
+                    "n/a" if precision is None else f"{100 * precision:.0f} %",
                     "rho <= -0.5, caught >= 80 %",
                     _pf(None if rho is None else rho <= -0.5),
                     _pf(None if caught is None else caught >= 0.8)])  # fmt: skip
     _table(f"Node confidence vs node error (found nodes; bad: error > {BAD_NODE} l)",
-           ["sim", "model", "nodes", "bad", "bad share", "Spearman rho", "AUC (low conf = bad)",
-            "bad flagged uncertain", "target", "rho", "caught"], out)  # fmt: skip
+           ["sim", "model", "nodes", "bad", "bad share", "Spearman rho",
+            "rho if errors followed the sigmas", "AUC (low conf = bad)", "bad flagged uncertain",
+            "good flagged", "precision (bad among flagged)", "target", "rho",
+            "caught"], out)  # fmt: skip
+
+
+def _ceiling(ok: list[dict[str, Any]], conf: np.ndarray) -> float | None:
+    """Spearman rho of the confidence with node errors drawn from the reported sigmas
+    (mean of 20 draws): what a perfectly calibrated uncertainty would reach on these nodes.
+    Where the sigmas hardly differ between nodes, no ranking can reach -0.5."""
+    if not ok or any("sigmas" not in r for r in ok):
+        return None
+    S = np.concatenate([np.array(r["sigmas"], dtype=float).reshape(-1, 3) for r in ok])
+    if len(S) != len(conf) or not np.isfinite(S).all():
+        return None
+    rng = np.random.default_rng(0)
+    vals = [_spearman(conf, np.linalg.norm(S * rng.standard_normal(S.shape), axis=1))
+            for _ in range(20)]  # fmt: skip
+    good = [v for v in vals if v is not None]
+    return float(np.mean(good)) if good else None
 
 
 def outliers_table(rows: list[dict[str, Any]]) -> None:

@@ -527,10 +527,13 @@ def _wall_fits(
         if nk @ M[k] < 0:
             nk = -nk
         tw = (ends[0][k] - c0, ends[1][k]) if win.fixed_twist else None
-        nk, ck, var, sig_k = _hinge_plane(
+        nk, ck, var, _ = _hinge_plane(
             Xk[keep], nk, c0, d0, U[k], tw, floor=1e-4 * win.length, half=win.half_thickness
         )
-        fits.append(_Wall(k, nk, ck, Xk[keep], sig_k if win.half_thickness > 0 else sig, var))
+        # the band heights keep the spread about one plane (faces included): the noise
+        # within a face under-predicts the height errors of plates (by 1.6x on the plates
+        # simulator, where partly hidden band edges bias heights by about 0.0015 l)
+        fits.append(_Wall(k, nk, ck, Xk[keep], sig, var))
     return fits
 
 
