@@ -11,6 +11,8 @@ this takes the node-height error from 0.0016-0.0019 l to 0.0012-0.0017 l rms.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +23,12 @@ from solver import CMesh
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+#: threads of :func:`wall_bands` (the assignment of 10^6 points to their walls, most of
+#: the height fit's time): two use both cores of a laptop; the result does not depend on it
+THREADS = min(2, os.cpu_count() or 1)
+#: points per block of the band likelihood (:func:`solve_heights`)
+_NLL_BLOCK = 1 << 18
 
 
 def _band_nll(
@@ -134,6 +142,7 @@ def wall_bands(
     plane_tol: float,
     floor: float,
     chunk: int = 250_000,
+    threads: int = THREADS,
 ) -> WallBands:
     """Assign scan points to the ruled walls ``(1 - s)(a + τ n_a) + s (b + τ n_b)`` (Def. 2.1).
 
@@ -144,6 +153,7 @@ def wall_bands(
     plane_tol : points farther than this (mm) from the wall are left out.
     floor : lower bound of the noise estimate, mm.
     chunk : candidate (point, wall) pairs handled at once (bounds the memory).
+    threads : blocks of walls handled at once (:data:`THREADS`).
     """
     e = Vb - Va
     L = np.linalg.norm(e, axis=1)
@@ -161,10 +171,16 @@ def wall_bands(
     lean = np.maximum(np.abs(np.einsum("ij,ij->i", da, eh)), np.abs(np.einsum("ij,ij->i", db, eh)))
     slack_s = (1.5 * delta * (lean + 0.05) + plane_tol) / L
     counts = np.asarray(tree.query_ball_point(mid, reach, return_length=True), dtype=np.int64)
-    parts: list[tuple[NDArray[Any], ...]] = []
+    bounds: list[tuple[int, int]] = []
     start = 0
     while start < len(e):
         stop = start + max(1, int(np.searchsorted(np.cumsum(counts[start:]), chunk)))
+        bounds.append((start, stop))
+        start = stop
+
+    def block(span: tuple[int, int]) -> tuple[NDArray[Any], ...]:
+        """The pairs of walls ``span`` that pass, with their wall coordinates."""
+        start, stop = span
         near = tree.query_ball_point(mid[start:stop], reach[start:stop])
         cnt = np.array([len(x) for x in near], dtype=np.int64)
         ei = np.repeat(np.arange(start, stop), cnt)
@@ -173,8 +189,12 @@ def wall_bands(
         s, tau, z, alpha, beta, Le = _wall_coordinates(points, pi, ei, Va, e, da, db)
         g = gap / Le
         ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
-        parts.append((pi[ok], ei[ok], s[ok], tau[ok], z[ok], alpha[ok], beta[ok]))
-        start = stop
+        return pi[ok], ei[ok], s[ok], tau[ok], z[ok], alpha[ok], beta[ok]
+
+    # blocks of walls in threads: numpy's array operations release the GIL, and the
+    # results come back in block order (the same arrays for any number of threads)
+    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
+        parts = list(pool.map(block, bounds))
     pi, ei, s, tau, z, alpha, beta = (np.concatenate(c) for c in zip(*parts, strict=True))
     # a point near two walls (close to a shared hinge) goes to the nearer one
     idx = np.lexsort((np.abs(z), pi))
@@ -263,6 +283,7 @@ def solve_heights(
     iters: int = 10,
     xtol: float = 1e-6,
     variance: bool = True,
+    threads: int = THREADS,
 ) -> tuple[FloatArray, FloatArray]:
     """Maximum-likelihood height changes of the ``free`` nodes from the wall bands.
 
@@ -279,18 +300,43 @@ def solve_heights(
         Hessian (observed information) at the optimum (NaN for fixed nodes; all NaN
         without ``variance``).
     """
-    from scipy.sparse.linalg import spsolve
-
-    n = len(free)
     ia, ib = a[bands.wall], b[bands.wall]
     span = 3.0 * delta
-    x = np.zeros(n)
+    x = np.zeros(len(free))
+
+    # the per-point terms in fixed blocks, in threads (numpy's ufuncs release the GIL);
+    # the blocks do not depend on the thread count, so neither do the results
+    blocks = [slice(i, i + _NLL_BLOCK) for i in range(0, len(bands.tau), _NLL_BLOCK)]
+    pool = ThreadPoolExecutor(max_workers=max(1, min(threads, len(blocks))))
 
     def evaluate(xv: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         r = bands.tau - bands.alpha * xv[ia] - bands.beta * xv[ib]
-        f, d1, d2 = _band_nll(r, delta, bands.sigma, eps, span)
+        if len(blocks) <= 1:
+            f, d1, d2 = _band_nll(r, delta, bands.sigma, eps, span)
+            return float(f.sum()), d1, d2
+        parts = list(pool.map(lambda b: _band_nll(r[b], delta, bands.sigma[b], eps, span), blocks))
+        f, d1, d2 = (np.concatenate(c) for c in zip(*parts, strict=True))
         return float(f.sum()), d1, d2
 
+    with pool:
+        return _newton(evaluate, bands, a, b, free, x, iters, xtol, variance)
+
+
+def _newton(
+    evaluate: Any,
+    bands: WallBands,
+    a: IntArray,
+    b: IntArray,
+    free: NDArray[np.bool_],
+    x: FloatArray,
+    iters: int,
+    xtol: float,
+    variance: bool,
+) -> tuple[FloatArray, FloatArray]:
+    """Newton's method with backtracking on ``evaluate`` (see :func:`solve_heights`)."""
+    from scipy.sparse.linalg import spsolve
+
+    n = len(free)
     cur, d1, d2 = evaluate(x)
     for _ in range(iters):
         g, H = _newton_system(bands, a, b, free, d1, d2)
@@ -331,6 +377,7 @@ def refine_heights(
     rounds: int = 2,
     min_walls: int = 2,
     max_missing: int = 0,
+    threads: int = THREADS,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Joint maximum-likelihood node heights from the whole length of every wall (§2.1).
 
@@ -358,6 +405,8 @@ def refine_heights(
     max_missing : nodes with more walls than this towards missing nodes are not
         refined (1 frees them with their remaining walls: on the hex brick wall it
         changed sphericity by under 1 %, and one node under a hole got worse).
+    threads : threads of the point assignment and the likelihood (:data:`THREADS`; the
+        result does not depend on it).
 
     Returns
     -------
@@ -387,8 +436,10 @@ def refine_heights(
         bands = wall_bands(
             points, tree, out[a], out[b], directions[a], directions[b],
             delta=delta, gap=r_in * length, plane_tol=plane_tol * length, floor=1e-4 * length,
+            threads=threads,
         )  # fmt: skip
-        x, var = solve_heights(bands, a, b, free, delta=delta, variance=r == rounds - 1)
+        last = r == rounds - 1
+        x, var = solve_heights(bands, a, b, free, delta=delta, variance=last, threads=threads)
         out[free] += x[free, None] * directions[free]
         dh += x
     return out, dh, var

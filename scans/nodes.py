@@ -41,6 +41,7 @@ from solver import CMesh
 from solver.geometry import normalize
 from solver.progress import progress
 
+from .heights import THREADS
 from .model import TOP_BAND, Surface
 
 log = logging.getLogger(__name__)
@@ -682,7 +683,7 @@ def _fit_pass(
     E = mesh.edges
     inc = _incident(mesh)
     n = mesh.n_vertices
-    near = tree.query_ball_point(guess_pos, win.reach)
+    near = tree.query_ball_point(guess_pos, win.reach, workers=THREADS)  # sorted lists
     P_out = np.full((n, 3), np.nan)
     D_out = np.full((n, 3), np.nan)
     conf = np.zeros(n)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import solver
 from scans.heights import _band_nll, refine_heights
@@ -94,3 +95,30 @@ def test_a_hole_at_a_node_does_not_pull_its_height(sim):
     h, _ = _heights(sim, out)
     # the far parts of its walls still see the band: no pull, and a plausible height
     assert abs(h[v]) / L < 0.004, h[v] / L
+
+
+def test_threads_give_the_same_heights_bit_for_bit(sim, monkeypatch):
+    """The point assignment and the band likelihood run in blocks on threads; the blocks
+    do not depend on the thread count, so the bands, heights and variances may not."""
+    import scans.heights as heights
+
+    m = solver.demo_mesh()
+    V = sim.as_built.vertices
+    _, N = _heights(sim, V)
+    E = m.edges
+    a, b = E[:, 0], E[:, 1]
+    kw = {"delta": strip_width(m) / 2, "gap": 0.0, "plane_tol": 0.03 * L, "floor": 1e-4 * L}
+    free = np.ones(len(V), dtype=bool)
+    monkeypatch.setattr(heights, "_NLL_BLOCK", 4096)  # many blocks even on this small scan
+    tree = cKDTree(sim.points)
+    runs = []
+    for threads in (1, 2):
+        bands = heights.wall_bands(
+            sim.points, tree, V[a], V[b], N[a], N[b], **kw, chunk=20_000, threads=threads
+        )
+        x, var = heights.solve_heights(bands, a, b, free, delta=kw["delta"], threads=threads)
+        runs.append((*(getattr(bands, f) for f in bands.__dataclass_fields__), x, var))
+    assert len(runs[0][0]) > 20 * 4096  # many blocks of walls and of points
+    for u, w in zip(*runs, strict=True):
+        assert np.array_equal(u, w, equal_nan=True)
+    assert np.isfinite(runs[0][-1]).all()  # the variances were computed
