@@ -190,6 +190,16 @@ def _feature_matches(Fs: FloatArray, Ft: FloatArray, *, mutual: bool = True) -> 
     return np.column_stack([src[keep], to_t[keep]]).astype(np.int32)
 
 
+def rotation_vector(om: FloatArray) -> FloatArray:
+    """The rotation about ``om / |om|`` by ``|om|`` radians (Rodrigues' formula), 3 x 3."""
+    th = float(np.linalg.norm(om))
+    if th == 0:
+        return np.eye(3)
+    a = om / th
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+
+
 def rotation_angle_deg(R: FloatArray) -> float:
     """The angle (degrees) of the rotation ``R`` (its 3 x 3 block)."""
     c = (np.trace(R[:3, :3]) - 1) / 2
@@ -235,12 +245,7 @@ def _rigid_step(x: FloatArray, c: FloatArray) -> FloatArray:
     """The rigid motion of the small rotation ``x[:3]`` (axis times angle) about ``c``
     followed by the translation ``x[3:]``, as a 4 x 4 matrix."""
     om, dt = x[:3], x[3:]
-    th = float(np.linalg.norm(om))
-    R = np.eye(3)
-    if th > 0:
-        a = om / th
-        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        R = np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+    R = rotation_vector(om)
     S = np.eye(4)
     S[:3, :3] = R
     S[:3, 3] = c + dt - R @ c
@@ -328,17 +333,12 @@ def _estimate_scale(
         w = np.where(r < 4.685 * s, (1 - (r / (4.685 * s)) ** 2) ** 2, 0.0)
         x, *_ = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)
         k, om, dt = x[0], x[1:4], x[4:]
-        th = float(np.linalg.norm(om))
-        Rm = np.eye(3)
-        if th > 0:
-            a = om / th
-            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-            Rm = np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+        Rm = rotation_vector(om)
         S = np.eye(4)
         S[:3, :3] = (1 + k) * Rm
         S[:3, 3] = c + dt - S[:3, :3] @ c
         T = S @ T
-        if abs(k) < 1e-7 and th < 1e-7 and np.linalg.norm(dt) < 1e-6:
+        if abs(k) < 1e-7 and float(np.linalg.norm(om)) < 1e-7 and np.linalg.norm(dt) < 1e-6:
             break
     return T
 
