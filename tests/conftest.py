@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 from hypothesis import settings
 
@@ -12,6 +14,13 @@ from solver import CMesh
 # and no example database written into the checkout (tests write only under tmp_path).
 settings.register_profile("fabkit", derandomize=True, database=None)
 settings.load_profile("fabkit")
+
+# The Ctrl-C tests need SIGINT to interrupt. A shell without job control starts a
+# background job (`./run test &`) with SIGINT ignored, Python then installs no
+# KeyboardInterrupt handler, and the child processes inherit the ignored signal: give
+# this process Python's default handler (children start with the default action).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
