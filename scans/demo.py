@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import solver
 from solver import CMesh
 from solver.io import write_json
 
@@ -17,15 +18,18 @@ log = logging.getLogger(__name__)
 
 
 def stage(out_dir: Path, mesh: CMesh) -> list[str]:
-    """Write ``out_dir/scan/{scan.ply, truth.json, report.*, ...}``; return summary lines."""
+    """Write ``out_dir/scan/{scan.ply, truth.json, design.cmesh.json, report.*}``; the summary."""
     from .analysis import analyze
     from .simulate import simulate, write_scan
 
     d = Path(out_dir) / "scan"
     sim = simulate(mesh, seed=1, points=200_000, units="m")
     scan_path, truth_path = write_scan(sim, d / "scan.ply", d / "truth.json")
-    rep = analyze(scan_path, mesh, seed=0)
-    rep.write(d, inputs=(scan_path, truth_path))
+    # the design beside the scan, so that the report names it and the analysis can be
+    # run again from the folder (fabkit scan analyze scan.ply design.cmesh.json)
+    design = solver.write(mesh, d / "design.cmesh.json")
+    rep = analyze(scan_path, design, seed=0)
+    rep.write(d, inputs=(scan_path, truth_path, design))
     r, t = rep.to_dict(), sim.truth["metrics"]
     comparison = {
         "edge_std_rel": {"measured": r["edge_length"]["std_rel"],
