@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from solver.progress import progress
 
 from .errors import FabricationError
-from .strip_model import FAMILY_RGB, StripModel, draw_model
+from .strip_model import FAMILY_RGB, StripModel, draw_model, save_strip_figure
 
 Image = NDArray[np.uint8]
 
@@ -325,8 +325,6 @@ def plot_deployment(
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
 
-    from solver.io import atomic_write
-
     from .preview import frame_3d
 
     fig = plt.figure(figsize=(11.0, 5.0))
@@ -352,15 +350,4 @@ def plot_deployment(
     ax2.text(x0 + bar / 2, y0 + 0.3 * pad, f"{bar:g} {collapsed.units}", ha="center", va="bottom")
     ax2.set_axis_off()
     ax2.set_title("collapsed (plan, true lengths)")
-    fig.text(
-        0.5,
-        0.02,
-        "family 0 blue, family 1 orange, hinges black; "
-        f"strip width {deployed.width:.3g} {deployed.units}",
-        ha="center",
-    )
-    out = Path(path)
-    with atomic_write(out, "wb") as fh:
-        fig.savefig(fh, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return save_strip_figure(fig, deployed, path, dpi)

@@ -217,11 +217,19 @@ def plot_strips(
         draw_model(ax, model)
         frame_3d(ax, model.vertices)
         ax.set_title(title)
+    return save_strip_figure(fig, models[0][0], path, dpi)
+
+
+def save_strip_figure(fig: Any, model: StripModel, path: str | os.PathLike[str], dpi: int) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (atomically) with the strip pictures' legend line
+    (families, hinges, the strip width of ``model``), close it and return the path."""
+    import matplotlib.pyplot as plt
+
     fig.text(
         0.5,
         0.02,
         "family 0 blue, family 1 orange, hinges black; "
-        f"strip width {models[0][0].width:.3g} {models[0][0].units}",
+        f"strip width {model.width:.3g} {model.units}",
         ha="center",
     )
     out = Path(path)
