@@ -35,7 +35,8 @@ Targets (one table each, with the figure, the target and pass/fail):
   (``status == "mismatch"`` or refused), and no correct scan flagged.
 * ``large``: 40 x 30 nodes with 2 000 000 points <= 30 s and <= 3 GB; 25 x 12 nodes
   (300) with 1 000 000 points <= 20 s (each analysis alone in a subprocess, times
-  include reading the PLY; ``--quick`` uses 500 000 / 250 000 points and says so).
+  include reading the PLY; ``--quick`` uses 500 000 / 250 000 points and says so;
+  the memory is the analysis' peak RSS plus that of its largest node-fit worker).
 
 Report keys are read with ``.get`` so the script runs on code before and after
 issue #17 (``edge_length.std_rel_raw``, ``std_rel_ci95``, nodes.csv ``uncertain``,
@@ -520,7 +521,10 @@ def _child(argv: list[str]) -> int:
     pos = np.array([[row["x"], row["y"], row["z"]] for row in rep.node_table], dtype=float)
     f = np.array([bool(row["found"]) for row in rep.node_table])
     err = np.linalg.norm(pos[f] - here[f], axis=1) / float(tr["l"])
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # GB (Linux: KiB)
+    # GB (Linux: KiB); the node fits' forked workers (scans.workers) share most pages with
+    # this process: the sum of both peaks is an upper bound of the memory used
+    who = (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    rss = sum(resource.getrusage(w).ru_maxrss for w in who) / 1024**2
     print(json.dumps({"seconds": sec, "rss_gb": rss, "found": int(f.sum()), "total": len(f),
                       "edge": [_get(r, "edge_length", "std_rel"), float(tr["edge"])],
                       "sph": [_get(r, "sphericity", "std_rel"), float(tr["sph"])],

@@ -11,7 +11,10 @@ registration is a stage of its own (``benchmarks/bench_scans.py`` times the
 whole analysis). Printed per run: the local node fits (three passes), the joint
 heights, their sum (wall clock; and the process CPU time, less sensitive to the
 load of a shared machine), the peak RSS, the node RMS against the truth and the
-accuracy of the edge and sphericity std.
+accuracy of the edge and sphericity std. The CPU time includes the worker
+processes of the node fits (``scans.workers``: the nodes of a pass are fitted in
+forked processes, one per core); the RSS column is the parent's, the worker
+column the largest worker's own peak (pages shared with the parent counted again).
 
 Side by side in the same run, on the same points: the code of git revision
 ``--baseline`` (default ``ba86964``, before this benchmark; its ``scans``
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -54,6 +58,12 @@ def _export_baseline(rev: str, dest: Path) -> Path:
     return dest
 
 
+def _cpu() -> float:
+    """CPU time of this process and of its finished children (the node fits' workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _child(mode: str, work: str) -> dict[str, float]:
     d = Path(work)
     meta = json.loads((d / "meta.json").read_text())
@@ -68,7 +78,7 @@ def _child(mode: str, work: str) -> dict[str, float]:
     N = mesh_normals(mesh)
     delta = strip_width(mesh) / 2
     out: dict[str, float] = {}
-    c0 = time.process_time()
+    c0 = _cpu()
     t0 = time.perf_counter()
     if mode == "nearest":
         tree = cKDTree(P)
@@ -77,7 +87,7 @@ def _child(mode: str, work: str) -> dict[str, float]:
         pos = np.array([P[i].mean(axis=0) if len(i) else v for i, v in zip(near, V, strict=True)])
         found = np.ones(len(pos), dtype=bool)
         t1 = t2 = time.perf_counter()
-        c1 = c2 = time.process_time()
+        c1 = c2 = _cpu()
     else:
         if mode == "base":
             sys.path.insert(0, meta["base_dir"])
@@ -89,14 +99,14 @@ def _child(mode: str, work: str) -> dict[str, float]:
         tree = cKDTree(P)
         fit = nodes.recover_nodes(mesh, N, P, delta=delta, length=L, tree=tree)
         t1 = time.perf_counter()
-        c1 = time.process_time()
+        c1 = _cpu()
         found = fit.found
         res = heights.refine_heights(
             mesh, P, fit.positions, fit.directions, found, delta=delta, length=L, tree=tree
         )
         pos = np.where(found[:, None], res[0], np.nan)
         t2 = time.perf_counter()
-        c2 = time.process_time()
+        c2 = _cpu()
     err = np.linalg.norm(pos[found] - truth[found], axis=1)
     from solver.geometry import edge_lengths
 
@@ -114,6 +124,9 @@ def _child(mode: str, work: str) -> dict[str, float]:
         node_rms_rel=float(np.sqrt(np.mean(err**2)) / L),
         edge_std_rel_raw=float(np.std(Lb) / np.mean(Lb)),
         peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
+        # the node fits' forked workers (scans.workers) share the parent's pages; their
+        # own peak (shared pages counted again) bounds what they add
+        worker_rss_gb=resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024**2,
     )
     return out
 
@@ -168,12 +181,13 @@ def main(argv: list[str] | None = None) -> int:
                 runs[m].append(_run(m, work))
         rows = {m: min(r, key=lambda x: x["total_s"]) for m, r in runs.items()}
     print(f"{'':8} {'nodes s':>8} {'heights s':>10} {'total s':>8} {'CPU s':>14} {'RSS GB':>7} "
-          f"{'found':>6} {'node RMS/l':>11} {'edge std/l raw':>15}")  # fmt: skip
+          f"{'worker':>7} {'found':>6} {'node RMS/l':>11} {'edge std/l raw':>15}")  # fmt: skip
     for m, r in rows.items():
         print(
             f"{m:8} {r['nodes_s']:8.1f} {r['heights_s']:10.1f} {r['total_s']:8.1f} "
             f"{r['nodes_cpu_s']:6.1f}+{r['heights_cpu_s']:6.1f} "
-            f"{r['peak_rss_gb']:7.2f} {int(r['found']):6d} {r['node_rms_rel']:11.4f} "
+            f"{r['peak_rss_gb']:7.2f} {r.get('worker_rss_gb', 0.0):7.2f} {int(r['found']):6d} "
+            f"{r['node_rms_rel']:11.4f} "
             f"{r['edge_std_rel_raw']:15.4f}"
         )
     if "base" in rows:

@@ -77,56 +77,79 @@ class WallBands:
 
 
 def _wall_coordinates(
-    points: FloatArray,
-    pi: IntArray,
-    ei: IntArray,
-    Va: FloatArray,
-    e: FloatArray,
-    da: FloatArray,
-    db: FloatArray,
+    R: FloatArray, e: FloatArray, da: FloatArray, db: FloatArray
 ) -> tuple[FloatArray, ...]:
-    """(s, τ, z, α, β) of points ``pi`` on walls ``ei``: ``R = s e + τ n(s) + z m``."""
-    R = points[pi] - Va[ei]
-    Le = np.linalg.norm(e[ei], axis=1)
-    eh = e[ei] / Le[:, None]
-    s = np.einsum("ij,ij->i", R, eh) / Le
+    """(s, τ, z, α, β) of points ``R`` (relative to the wall's first node) on one wall.
+
+    ``R = s e + τ n(s) + z m`` with ``n(s) = (1 - s) da + s db`` (Def. 2.1); α, β are
+    the derivatives of τ by the heights of the first and second node.
+    """
+    Le = float(np.sqrt(e @ e))
+    eh = e / Le
+    Re = R @ eh
+    s = Re / Le
+    dd = db - da
     # a fixed point in s (n(s) varies slowly along the wall)
     for _ in range(3):
-        ns = (1 - s)[:, None] * da[ei] + s[:, None] * db[ei]
-        ax = ns - np.einsum("ij,ij->i", ns, eh)[:, None] * eh
-        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        ns = da + s[:, None] * dd
+        ax = ns - (ns @ eh)[:, None] * eh
+        ax /= np.sqrt(np.einsum("ij,ij->i", ax, ax))[:, None]
         den = np.einsum("ij,ij->i", ns, ax)
         tau = np.einsum("ij,ij->i", R, ax) / den
-        s = (np.einsum("ij,ij->i", R, eh) - tau * np.einsum("ij,ij->i", ns, eh)) / Le
-    z = np.einsum("ij,ij->i", R - s[:, None] * e[ei] - tau[:, None] * ns, np.cross(eh, ax))
-    alpha = (1 - s) * np.einsum("ij,ij->i", da[ei], ax) / den
-    beta = s * np.einsum("ij,ij->i", db[ei], ax) / den
-    return s, tau, z, alpha, beta, Le
+        s = (Re - tau * (ns @ eh)) / Le
+    m = np.cross(eh, ax)
+    z = np.einsum("ij,ij->i", R - s[:, None] * e - tau[:, None] * ns, m)
+    alpha = (1 - s) * (ax @ da) / den
+    beta = s * (ax @ db) / den
+    return s, tau, z, alpha, beta
 
 
 def _near_wall(
-    points: FloatArray,
-    pi: IntArray,
-    ei: IntArray,
-    Va: FloatArray,
-    e: FloatArray,
-    plane_m: FloatArray,
-    slack_z: FloatArray,
-    slack_s: FloatArray,
-    g: FloatArray,
-) -> tuple[IntArray, IntArray]:
-    """The candidate pairs (point ``pi``, wall ``ei``) near the wall's middle plane and span.
+    R: FloatArray, e: FloatArray, plane_m: FloatArray, slack_z: float, slack_s: float, g: float
+) -> NDArray[np.bool_]:
+    """Which points ``R`` (relative to the wall's first node) lie near its middle plane and span.
 
-    A superset of the pairs :func:`wall_bands` keeps: ``slack_z`` bounds the distance
+    A superset of the points :func:`wall_bands` keeps: ``slack_z`` bounds the distance
     of the ruled wall from its middle plane (plus the plane tolerance), ``slack_s``
     the shift of the position along the edge by the band coordinate.
     """
-    R = points[pi] - Va[ei]
-    z0 = np.einsum("ij,ij->i", R, plane_m[ei])
-    s0 = np.einsum("ij,ij->i", R, e[ei]) / np.einsum("ij,ij->i", e[ei], e[ei])
-    gi, ss = g[ei], slack_s[ei]
-    ok = (np.abs(z0) <= slack_z[ei]) & (s0 >= gi - ss) & (s0 <= 1 - gi + ss)
-    return pi[ok], ei[ok]
+    s0 = (R @ e) / float(e @ e)
+    return (np.abs(R @ plane_m) <= slack_z) & (s0 >= g - slack_s) & (s0 <= 1 - g + slack_s)
+
+
+def wall_reach(L: FloatArray, delta: float, plane_tol: float) -> FloatArray:
+    """Radius about a wall's middle that holds every point :func:`wall_bands` can assign to it."""
+    return np.asarray(np.hypot(0.5 * L, 1.5 * delta) + plane_tol, dtype=np.float64)
+
+
+def wall_candidates(
+    tree: Any,
+    Va: FloatArray,
+    Vb: FloatArray,
+    *,
+    delta: float,
+    plane_tol: float,
+    margin: float,
+    block: int = 64,
+    threads: int = THREADS,
+) -> list[IntArray]:
+    """Per wall, the points within :func:`wall_reach` + ``margin`` of its middle (sorted).
+
+    They hold every point :func:`wall_bands` can assign to the wall as long as its
+    end nodes move by at most ``margin / 2`` (the middle then moves, and the reach
+    grows, by at most that): :func:`refine_heights` queries them once for all rounds.
+    """
+    L = np.linalg.norm(Vb - Va, axis=1)
+    reach = wall_reach(L, delta, plane_tol) + margin
+    mid = 0.5 * (Va + Vb)
+
+    def query(span: tuple[int, int]) -> list[IntArray]:
+        near = tree.query_ball_point(mid[span[0] : span[1]], reach[span[0] : span[1]])
+        return [np.asarray(x, dtype=np.int64) for x in near]
+
+    bounds = [(i, min(i + block, len(L))) for i in range(0, len(L), block)]
+    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
+        return [c for part in pool.map(query, bounds) for c in part]
 
 
 def wall_bands(
@@ -141,8 +164,9 @@ def wall_bands(
     gap: float,
     plane_tol: float,
     floor: float,
-    chunk: int = 250_000,
+    block: int = 64,
     threads: int = THREADS,
+    candidates: list[IntArray] | None = None,
 ) -> WallBands:
     """Assign scan points to the ruled walls ``(1 - s)(a + τ n_a) + s (b + τ n_b)`` (Def. 2.1).
 
@@ -152,12 +176,15 @@ def wall_bands(
     gap : points closer than this (mm) to either end's hinge are left out.
     plane_tol : points farther than this (mm) from the wall are left out.
     floor : lower bound of the noise estimate, mm.
-    chunk : candidate (point, wall) pairs handled at once (bounds the memory).
+    block : walls handled at once (bounds the memory: their candidate points).
     threads : blocks of walls handled at once (:data:`THREADS`).
+    candidates : per wall, the indices of a superset of its points within
+        :func:`wall_reach` of its middle (:func:`wall_candidates`, e.g. of the walls
+        before their nodes moved, with a margin); queried from ``tree`` if None.
     """
     e = Vb - Va
     L = np.linalg.norm(e, axis=1)
-    reach = np.hypot(0.5 * L, 1.5 * delta) + plane_tol
+    reach = wall_reach(L, delta, plane_tol)
     mid = 0.5 * (Va + Vb)
     # a cheap first test against each wall's middle plane (its ruling twists by at most
     # 1.5 delta |n_a - n_b| / 2 away from it), so that the exact wall coordinates are
@@ -170,31 +197,34 @@ def wall_bands(
     slack_z = plane_tol + 1.5 * delta * (0.5 * twist + 0.05)
     lean = np.maximum(np.abs(np.einsum("ij,ij->i", da, eh)), np.abs(np.einsum("ij,ij->i", db, eh)))
     slack_s = (1.5 * delta * (lean + 0.05) + plane_tol) / L
-    counts = np.asarray(tree.query_ball_point(mid, reach, return_length=True), dtype=np.int64)
-    bounds: list[tuple[int, int]] = []
-    start = 0
-    while start < len(e):
-        stop = start + max(1, int(np.searchsorted(np.cumsum(counts[start:]), chunk)))
-        bounds.append((start, stop))
-        start = stop
+    bounds = [(i, min(i + block, len(e))) for i in range(0, len(e), block)]
 
-    def block(span: tuple[int, int]) -> tuple[NDArray[Any], ...]:
-        """The pairs of walls ``span`` that pass, with their wall coordinates."""
+    def walls(span: tuple[int, int]) -> tuple[NDArray[Any], ...]:
+        """The points of walls ``span`` that pass, with their wall coordinates."""
         start, stop = span
-        near = tree.query_ball_point(mid[start:stop], reach[start:stop])
-        cnt = np.array([len(x) for x in near], dtype=np.int64)
-        ei = np.repeat(np.arange(start, stop), cnt)
-        pi = np.concatenate([np.asarray(x, dtype=np.int64) for x in near] + [np.zeros(0, np.int64)])
-        pi, ei = _near_wall(points, pi, ei, Va, e, plane_m, slack_z, slack_s, gap / L)
-        s, tau, z, alpha, beta, Le = _wall_coordinates(points, pi, ei, Va, e, da, db)
-        g = gap / Le
-        ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
-        return pi[ok], ei[ok], s[ok], tau[ok], z[ok], alpha[ok], beta[ok]
+        if candidates is None:
+            near = tree.query_ball_point(mid[start:stop], reach[start:stop])
+        else:
+            near = candidates[start:stop]
+        parts = []
+        for w in range(start, stop):
+            idx = np.asarray(near[w - start], dtype=np.int64)
+            R = points[idx] - Va[w]
+            g = gap / L[w]
+            near_w = _near_wall(R, e[w], plane_m[w], slack_z[w], slack_s[w], g)
+            idx, R = idx[near_w], R[near_w]
+            s, tau, z, alpha, beta = _wall_coordinates(R, e[w], da[w], db[w])
+            ok = (s >= g) & (s <= 1 - g) & (np.abs(z) <= plane_tol) & (np.abs(tau) <= 1.5 * delta)
+            ei = np.full(int(ok.sum()), w, dtype=np.int64)
+            parts.append((idx[ok], ei, s[ok], tau[ok], z[ok], alpha[ok], beta[ok]))
+        if not parts:
+            return tuple(np.zeros(0, dtype=t) for t in (np.int64, np.int64) + (np.float64,) * 5)
+        return tuple(np.concatenate(c) for c in zip(*parts, strict=True))
 
     # blocks of walls in threads: numpy's array operations release the GIL, and the
     # results come back in block order (the same arrays for any number of threads)
     with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
-        parts = list(pool.map(block, bounds))
+        parts = list(pool.map(walls, bounds))
     pi, ei, s, tau, z, alpha, beta = (np.concatenate(c) for c in zip(*parts, strict=True))
     # a point near two walls (close to a shared hinge) goes to the nearer one
     idx = np.lexsort((np.abs(z), pi))
@@ -432,14 +462,25 @@ def refine_heights(
     if tree is None:
         tree = cKDTree(points)
     a, b = Eu[:, 0], Eu[:, 1]
+    tol = plane_tol * length
+    # the walls' points are queried once, with a margin for the nodes' moves; again
+    # only if a node moved farther than the margin allows
+    margin = 0.02 * length
+    cand: list[IntArray] | None = wall_candidates(
+        tree, out[a], out[b], delta=delta, plane_tol=tol, margin=margin, threads=threads
+    )
+    moved = 0.0
     for r in range(rounds):
+        if moved > 0.5 * margin:
+            cand = None
         bands = wall_bands(
             points, tree, out[a], out[b], directions[a], directions[b],
-            delta=delta, gap=r_in * length, plane_tol=plane_tol * length, floor=1e-4 * length,
-            threads=threads,
+            delta=delta, gap=r_in * length, plane_tol=tol, floor=1e-4 * length,
+            threads=threads, candidates=cand,
         )  # fmt: skip
         last = r == rounds - 1
         x, var = solve_heights(bands, a, b, free, delta=delta, variance=last, threads=threads)
         out[free] += x[free, None] * directions[free]
         dh += x
+        moved = max(moved, float(np.max(np.abs(dh), initial=0.0)))
     return out, dh, var

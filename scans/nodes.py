@@ -43,6 +43,7 @@ from solver.progress import progress
 
 from .heights import THREADS
 from .model import TOP_BAND, Surface
+from .workers import ForkPool
 
 log = logging.getLogger(__name__)
 
@@ -669,43 +670,79 @@ def _fit_node(
     )
 
 
+class _Fits(NamedTuple):
+    """The node fits of a range of nodes (:func:`_fit_range`), one row per node."""
+
+    positions: FloatArray
+    directions: FloatArray
+    confidence: FloatArray
+    walls: IntArray
+    points: IntArray
+    residual: FloatArray
+    extent: FloatArray
+    covariance: FloatArray
+    reason: list[str]
+
+
+def _fit_range(
+    state: tuple[IntArray, list[IntArray], FloatArray, Any],
+    lo: int,
+    hi: int,
+    guess_pos: FloatArray,
+    guess_dir: FloatArray,
+    plane_tol: float,
+    win: _Window,
+    workers: int,
+) -> _Fits:
+    """Nodes ``lo .. hi - 1`` fitted from the guesses (in a worker of :class:`ForkPool`).
+
+    ``state`` is (edges, incident edges per node, points, their k-d tree).
+    """
+    E, inc, points, tree = state
+    m = hi - lo
+    near = tree.query_ball_point(guess_pos[lo:hi], win.reach, workers=workers)  # sorted lists
+    out = _Fits(
+        np.full((m, 3), np.nan), np.full((m, 3), np.nan), np.zeros(m),
+        np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64), np.full(m, np.nan),
+        np.full(m, np.nan), np.full((m, 3, 3), np.nan), [""] * m,
+    )  # fmt: skip
+    for i, v in enumerate(range(lo, hi)):
+        edges = inc[v]
+        other = np.where(E[edges, 0] == v, E[edges, 1], E[edges, 0])
+        X = points[np.asarray(near[i], dtype=np.int64)]
+        ends = (guess_pos[other], guess_dir[other])
+        node = _fit_node(X, guess_pos[v], guess_dir[v], ends, plane_tol, win)
+        if isinstance(node, str):
+            out.reason[i] = node
+            continue
+        out.positions[i], out.directions[i] = node.position, node.direction
+        out.walls[i], out.points[i] = node.walls, node.points
+        out.residual[i], out.extent[i] = node.residual, node.extent
+        out.confidence[i], out.covariance[i] = node.confidence, node.covariance
+    return out
+
+
 def _fit_pass(
-    mesh: CMesh,
-    points: FloatArray,
-    tree: Any,
+    pool: ForkPool,
     guess_pos: FloatArray,
     guess_dir: FloatArray,
     plane_tol: float,
     win: _Window,
     label: str,
 ) -> NodeFit:
-    """Every node fitted once from the guesses ``guess_pos``, ``guess_dir``."""
-    E = mesh.edges
-    inc = _incident(mesh)
-    n = mesh.n_vertices
-    near = tree.query_ball_point(guess_pos, win.reach, workers=THREADS)  # sorted lists
-    P_out = np.full((n, 3), np.nan)
-    D_out = np.full((n, 3), np.nan)
-    conf = np.zeros(n)
-    walls = np.zeros(n, dtype=np.int64)
-    npts = np.zeros(n, dtype=np.int64)
-    resid = np.full(n, np.nan)
-    extent = np.full(n, np.nan)
-    cov = np.full((n, 3, 3), np.nan)
-    reason = [""] * n
-    for v in progress(range(n), total=n, desc=label):
-        edges = inc[v]
-        other = np.where(E[edges, 0] == v, E[edges, 1], E[edges, 0])
-        X = points[np.asarray(near[v], dtype=np.int64)]
-        ends = (guess_pos[other], guess_dir[other])
-        node = _fit_node(X, guess_pos[v], guess_dir[v], ends, plane_tol, win)
-        if isinstance(node, str):
-            reason[v] = node
-            continue
-        P_out[v], D_out[v] = node.position, node.direction
-        walls[v], npts[v] = node.walls, node.points
-        resid[v], extent[v], conf[v] = node.residual, node.extent, node.confidence
-        cov[v] = node.covariance
+    """Every node fitted once from the guesses ``guess_pos``, ``guess_dir``.
+
+    The nodes are independent: ``pool`` fits ranges of them in worker processes
+    (:mod:`scans.workers`); the result does not depend on the number of processes.
+    """
+    workers = 1 if pool.processes > 1 else THREADS
+    args = (guess_pos, guess_dir, plane_tol, win, workers)
+    spans = pool.imap_ranges(_fit_range, args)
+    parts = list(progress(spans, total=len(pool.ranges()), desc=label))
+    P_out, D_out, conf, walls, npts, resid, extent, cov = (
+        np.concatenate([getattr(p, k) for p in parts]) for k in _Fits._fields[:-1]
+    )
+    reason = [r for p in parts for r in p.reason]
     found = np.isfinite(P_out).all(axis=1)
     if found.any():
         # walls much rougher than elsewhere (a stray surface, a crossing strip, a
@@ -731,6 +768,7 @@ def recover_nodes(
     fixed_twist: bool = True,
     tree: Any = None,
     thickness: float = 0.0,
+    processes: int | None = None,
 ) -> NodeFit:
     """Fit every node's hinge line and height from the scan ``points`` (design frame).
 
@@ -748,6 +786,8 @@ def recover_nodes(
     thickness : plate thickness of the walls, mm (0: walls seen as one surface; else
         each wall's mid-surface from its one or two faces, :func:`two_faces`).
     tree : a ``scipy.spatial.cKDTree`` of ``points`` if the caller has one.
+    processes : worker processes of the fits (default :data:`scans.workers.PROCESSES`;
+        used from :data:`scans.workers.MIN_ITEMS` nodes on); the result does not depend on it.
     """
     from scipy.spatial import cKDTree
 
@@ -760,19 +800,21 @@ def recover_nodes(
     pos = V0.copy()
     dirs = normalize(np.asarray(normals, dtype=np.float64)).copy()
     fit: NodeFit | None = None
-    for pas in range(passes):
-        plane_tol = (0.06 if pas == 0 else 0.03) * length
-        guess_pos = pos.copy()
-        guess_dir = dirs.copy()
-        if fit is not None:
-            miss = ~fit.found
-            guess_pos[miss] = V0[miss]
-            guess_dir[miss] = normals[miss]
-        label = f"nodes (pass {pas + 1})"
-        fit = _fit_pass(mesh, points, tree, guess_pos, guess_dir, plane_tol, win, label)
-        found = fit.found
-        pos = np.where(found[:, None], fit.positions, V0)
-        dirs = np.where(found[:, None], fit.directions, normals)
-        log.info("node recovery pass %d: %d of %d nodes found", pas + 1, int(found.sum()), len(V0))
+    state = (mesh.edges, _incident(mesh), points, tree)
+    with ForkPool(state, mesh.n_vertices, processes) as pool:
+        for pas in range(passes):
+            plane_tol = (0.06 if pas == 0 else 0.03) * length
+            guess_pos, guess_dir = pos.copy(), dirs.copy()
+            if fit is not None:
+                miss = ~fit.found
+                guess_pos[miss], guess_dir[miss] = V0[miss], normals[miss]
+            label = f"nodes (pass {pas + 1})"
+            fit = _fit_pass(pool, guess_pos, guess_dir, plane_tol, win, label)
+            found = fit.found
+            pos = np.where(found[:, None], fit.positions, V0)
+            dirs = np.where(found[:, None], fit.directions, normals)
+            log.info(
+                "node recovery pass %d: %d of %d nodes found", pas + 1, int(found.sum()), len(V0)
+            )
     assert fit is not None
     return fit

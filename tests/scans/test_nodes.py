@@ -114,7 +114,7 @@ def test_threads_give_the_same_heights_bit_for_bit(sim, monkeypatch):
     runs = []
     for threads in (1, 2):
         bands = heights.wall_bands(
-            sim.points, tree, V[a], V[b], N[a], N[b], **kw, chunk=20_000, threads=threads
+            sim.points, tree, V[a], V[b], N[a], N[b], **kw, block=8, threads=threads
         )
         x, var = heights.solve_heights(bands, a, b, free, delta=kw["delta"], threads=threads)
         runs.append((*(getattr(bands, f) for f in bands.__dataclass_fields__), x, var))
