@@ -117,6 +117,26 @@ def _near_wall(
     return (np.abs(R @ plane_m) <= slack_z) & (s0 >= g - slack_s) & (s0 <= 1 - g + slack_s)
 
 
+def _nearest_wall(pi: IntArray, dist: FloatArray) -> IntArray:
+    """Of the pairs (point ``pi``, wall) in wall order, the one of each point nearest its wall.
+
+    A point near two walls (close to a shared hinge) goes to the nearer one; of equal
+    distances the first pair. Returns the indices of the kept pairs, still in wall order.
+    """
+    if len(pi) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(pi, kind="stable")  # a point's pairs together, in wall order
+    ps, ds = pi[order], dist[order]
+    new = np.ones(len(ps), dtype=bool)
+    new[1:] = ps[1:] != ps[:-1]
+    group = np.cumsum(new) - 1
+    best = np.minimum.reduceat(ds, np.flatnonzero(new))
+    hit = np.flatnonzero(ds == best[group])
+    first = np.ones(len(hit), dtype=bool)
+    first[1:] = group[hit][1:] != group[hit][:-1]
+    return np.sort(order[hit[first]])
+
+
 def wall_reach(L: FloatArray, delta: float, plane_tol: float) -> FloatArray:
     """Radius about a wall's middle that holds every point :func:`wall_bands` can assign to it."""
     return np.asarray(np.hypot(0.5 * L, 1.5 * delta) + plane_tol, dtype=np.float64)
@@ -226,12 +246,7 @@ def wall_bands(
     with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
         parts = list(pool.map(walls, bounds))
     pi, ei, s, tau, z, alpha, beta = (np.concatenate(c) for c in zip(*parts, strict=True))
-    # a point near two walls (close to a shared hinge) goes to the nearer one
-    idx = np.lexsort((np.abs(z), pi))
-    first = np.ones(len(idx), dtype=bool)
-    first[1:] = pi[idx][1:] != pi[idx][:-1]
-    idx = idx[first]
-    idx = idx[np.lexsort((idx, ei[idx]))]  # grouped by wall
+    idx = _nearest_wall(pi, np.abs(z))
     ei, s, tau, z, alpha, beta = ei[idx], s[idx], tau[idx], z[idx], alpha[idx], beta[idx]
     # robust noise per wall from the distances to it (the global median when few points)
     mad = 1.4826 * np.abs(z)

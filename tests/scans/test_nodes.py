@@ -122,3 +122,22 @@ def test_threads_give_the_same_heights_bit_for_bit(sim, monkeypatch):
     for u, w in zip(*runs, strict=True):
         assert np.array_equal(u, w, equal_nan=True)
     assert np.isfinite(runs[0][-1]).all()  # the variances were computed
+
+
+def test_each_point_goes_to_its_nearest_wall_first_of_equals():
+    """scans.heights._nearest_wall against the plain formulation (sort by point, then by
+    distance, the first of each point; back in wall order), with many exact ties."""
+    from scans.heights import _nearest_wall
+
+    rng = np.random.default_rng(4)
+    ei = np.sort(rng.integers(0, 50, 20_000))
+    pi = rng.integers(0, 3_000, 20_000)
+    dist = rng.integers(0, 5, 20_000).astype(np.float64)  # ties
+    ref = np.lexsort((dist, pi))
+    first = np.ones(len(ref), dtype=bool)
+    first[1:] = pi[ref][1:] != pi[ref][:-1]
+    ref = np.sort(ref[first])
+    got = _nearest_wall(pi, dist)
+    assert np.array_equal(got, ref)
+    assert len(np.unique(pi[got])) == len(got) == len(np.unique(pi))
+    assert len(_nearest_wall(pi[:0], dist[:0])) == 0
