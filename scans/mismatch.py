@@ -16,6 +16,21 @@ fractions compare the design with the scan both ways (issue #17, item 5):
   by definition). A hole about the size of one wall centred on it looks like a
   missing wall (at most one wall per such hole), so the status needs at least
   :data:`MIN_WALLS` missing walls.
+
+  The support radius of a middle sample grows with its *clearance* (from the
+  design alone: the distance to the nearest other design wall), to
+  :data:`CLEARANCE_SHARE` of it, at most :data:`SUPPORT_MAX` ``* l``: a built
+  model's walls sit off the design by its deviations (on the plates simulator's
+  hex, edge std 0.035 l, the walls' middles lie 0.05-0.09 l off, beyond the
+  scan's own radius of 0.05 l, and 7-11 % of the walls of correct scans read
+  unsupported), while a missing wall's middle is still farther from every scan
+  point than its radius as long as its neighbours are built less than the other
+  part of the clearance towards it. Where half the clearance is below the scan's
+  own radius (walls crossing their neighbours at small angles, below about 20°
+  at 0.05 l) the neighbours' points support a missing wall as well as a present
+  one: the test is blind both ways there, and such walls (at least
+  :data:`SUPPORTED` of their middle samples that close) are left out of
+  ``design_unsupported`` and ``walls_covered`` and counted as ``walls_unjudged``.
 * ``scan_off_design``: the fraction of the scan's points (after the density
   filter) farther than :data:`OFF_DISTANCE` ``* l`` from every design wall *and*
   on a surface: their :data:`NEIGHBOURS` nearest off-design neighbours lie in a
@@ -38,7 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .model import StripModel, t_range, wall_points
+from .model import StripModel, grid_walls, t_range, wall_points
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -51,12 +66,20 @@ ACROSS = 5
 SUPPORTED = 0.5
 #: A wall's region is covered when this fraction of the other walls of its faces is supported.
 COVERED = 0.75
+#: A middle sample's support radius is at most this share of its clearance (the distance
+#: to the nearest other design wall): a missing wall reads unsupported while its
+#: neighbours are built less than the rest of the clearance towards it.
+CLEARANCE_SHARE = 0.5
+#: The clearance is measured to samples of the other walls about l / this apart (it
+#: reads at most sqrt(c^2 + (l/50)^2) for a clearance c: +0.004 l at 0.1 l).
+CLEARANCE_SAMPLES = 25
 #: Scan points farther than this times l from every design wall are off the design.
 OFF_DISTANCE = 0.1
-#: The support radius: this many times the scan's median point spacing ...
+#: The scan's support radius: this many times the scan's median point spacing (at least
+#: the registration's inlier distance) ...
 SUPPORT_SPACINGS = 2.5
-#: ... but at most this times l (the middle of a missing wall is >= 0.3 l sin(angle)
-#: from the walls that meet at its ends) ...
+#: ... and every radius at most this times l (the middle of a missing wall is >= 0.3 l
+#: sin(angle) from the walls that meet at its ends: at 90 deg, twice this) ...
 SUPPORT_MAX = 0.15
 #: At most this many scan points are used (a seeded random subset) ...
 MAX_POINTS = 200_000
@@ -90,9 +113,15 @@ class Mismatch:
     scan_off_design : fraction of scan points farther than ``off_distance`` from
         every design wall.
     walls_unsupported : (u,) int64 the unsupported walls (design edge indices).
-    walls_covered : number of design walls in the scanned region.
-    support_radius : mm; off_distance : mm.
+    walls_covered : number of design walls in the scanned region that the test can
+        judge (``walls_unjudged`` left out).
+    support_radius : mm, the scan's own radius (the smallest); off_distance : mm.
     warn, limit : the thresholds, ``(design_unsupported, scan_off_design)``.
+    walls_unjudged : walls in the scanned region left out of ``design_unsupported`` and
+        ``walls_covered``: most of their middle lies within ``support_radius`` of
+        another design wall at half its clearance, where the test is blind both ways.
+    support_radius_max : mm, the largest radius of a middle sample (half its clearance,
+        at most :data:`SUPPORT_MAX` ``* l``).
     """
 
     design_unsupported: float
@@ -103,6 +132,8 @@ class Mismatch:
     off_distance: float
     warn: tuple[float, float] = WARN
     limit: tuple[float, float] = LIMIT
+    walls_unjudged: int = 0
+    support_radius_max: float | None = None
 
     @property
     def values(self) -> tuple[float, float]:
@@ -122,11 +153,16 @@ class Mismatch:
 
     def message(self) -> str:
         """One line saying what differs (for the report's warnings)."""
+        blind = (
+            f"; {self.walls_unjudged} walls too close to another wall to judge"
+            if self.walls_unjudged
+            else ""
+        )
         return (
             f"the scan and the design differ: {self.design_unsupported:.1%} of the design's "
             f"walls in the scanned region are not in the scan ({len(self.walls_unsupported)} "
-            f"of {self.walls_covered}), {self.scan_off_design:.1%} of the scan's points are "
-            f"off the design (thresholds: warn {self.warn[0]:.0%}/{self.warn[1]:.0%}, "
+            f"of {self.walls_covered}{blind}), {self.scan_off_design:.1%} of the scan's points "
+            f"are off the design (thresholds: warn {self.warn[0]:.0%}/{self.warn[1]:.0%}, "
             f"mismatch {self.limit[0]:.0%}/{self.limit[1]:.0%})"
         )
 
@@ -141,6 +177,8 @@ class Mismatch:
             "walls_covered": self.walls_covered,
             "support_radius": self.support_radius,
             "off_distance": self.off_distance,
+            "walls_unjudged": self.walls_unjudged,
+            "support_radius_max": self.support_radius_max,
         }
 
 
@@ -156,6 +194,29 @@ def middle_samples(model: StripModel) -> tuple[FloatArray, IntArray]:
     t = np.tile(t0.reshape(-1), len(E))
     P, _ = wall_points(model.mesh.vertices, model.normals, E, model.delta, s, t, edge)
     return P, edge
+
+
+def clearance(model: StripModel, M: FloatArray, edge: IntArray) -> FloatArray:
+    """(m,) float64 mm: for each middle sample ``M`` (of wall ``edge``), the distance to
+    the nearest other design wall (samples about l / :data:`CLEARANCE_SAMPLES` apart), from
+    the design alone; ``inf`` beyond ``SUPPORT_MAX * l / CLEARANCE_SHARE``."""
+    from scipy.spatial import cKDTree
+
+    L = model.length
+    P, _, pe = grid_walls(
+        model.mesh,
+        L / CLEARANCE_SAMPLES,
+        delta=model.delta,
+        normals=model.normals,
+        surface=model.surface,
+    )
+    reach = SUPPORT_MAX * L / CLEARANCE_SHARE
+    pairs = cKDTree(M).sparse_distance_matrix(cKDTree(P), reach, output_type="ndarray")
+    i, j, v = pairs["i"], pairs["j"], pairs["v"]
+    other = edge[i] != pe[j]
+    c = np.full(len(M), np.inf)
+    np.minimum.at(c, i[other], v[other])
+    return c
 
 
 def neighbour_support(model: StripModel, supported: NDArray[np.bool_]) -> FloatArray:
@@ -225,17 +286,25 @@ def mismatch(
         Q = Q[np.sort(rng.choice(len(Q), MAX_POINTS, replace=False))]
     n_walls = len(model.mesh.edges)
     if len(Q) < 2:
-        return Mismatch(1.0, 1.0, np.arange(n_walls), n_walls, tau, OFF_DISTANCE * L)
+        return Mismatch(
+            1.0, 1.0, np.arange(n_walls), n_walls, tau, OFF_DISTANCE * L, support_radius_max=tau
+        )
     qtree = cKDTree(Q)
     radius = float(np.clip(SUPPORT_SPACINGS * _spacing(Q, qtree), tau, SUPPORT_MAX * L))
     M, edge = middle_samples(model)
-    d, _ = qtree.query(M, distance_upper_bound=radius)
-    hit = np.bincount(edge, weights=np.isfinite(d), minlength=n_walls)
+    # each middle sample's radius: half its clearance, at least the scan's own radius
+    half = CLEARANCE_SHARE * clearance(model, M, edge)
+    r = np.clip(half, radius, SUPPORT_MAX * L)
+    d, _ = qtree.query(M, distance_upper_bound=float(r.max()) * (1 + 1e-9))
+    hit = np.bincount(edge, weights=d <= r, minlength=n_walls)
     per = np.bincount(edge, minlength=n_walls)
     supported = hit >= SUPPORTED * per
     covered = supported | (neighbour_support(model, supported) >= COVERED)
-    unsupported = np.flatnonzero(covered & ~supported).astype(np.int64)
-    n_cov = int(covered.sum())
+    # blind both ways: another wall's points would support this one, present or not
+    blind = np.bincount(edge, weights=half < radius, minlength=n_walls) >= SUPPORTED * per
+    judged = covered & ~blind
+    unsupported = np.flatnonzero(judged & ~supported).astype(np.int64)
+    n_cov = int(judged.sum())
     D = design_points if design_points is not None else M
     off = OFF_DISTANCE * L
     S = Q[:: max(1, len(Q) // OFF_POINTS)]
@@ -247,4 +316,6 @@ def mismatch(
         walls_covered=n_cov,
         support_radius=radius,
         off_distance=off,
+        walls_unjudged=int((covered & blind).sum()),
+        support_radius_max=float(r.max()),
     )
