@@ -3,7 +3,9 @@
 :func:`found_submesh` is the as-built central mesh (faces whose nodes were all
 found), :func:`star_sphericity` the sphericity of every measurable star, and
 :func:`measure` (the analysis' *measure* stage) compares recovered nodes with the
-design, whatever measured them.
+design, whatever measured them. The edge and star statistics do not need the
+as-built mesh: when the certain nodes close no measurable face, they are reported
+without it.
 """
 
 from __future__ import annotations
@@ -179,8 +181,12 @@ class AsBuiltMetrics:
     found : (n,) bool
     certain : (n,) bool found nodes that are not ``uncertain`` (the statistics' nodes;
         :attr:`used`).
-    as_built : CMesh, the faces whose nodes were all found (:func:`found_submesh`).
-    metrics : ``solver.check`` of ``as_built`` (the definitions of ``fabkit check``).
+    as_built : CMesh, the faces whose nodes were all found with certainty
+        (:func:`found_submesh`), or None when they leave no mesh ``solver.check`` can
+        measure (no such face, or no interior vertex left): ``as_built_problem`` says
+        why, and only the edge and star statistics are measured.
+    metrics : ``solver.check`` of ``as_built`` (the definitions of ``fabkit check``), or
+        None without ``as_built``.
     sphericity : summary of every measurable star (:func:`star_sphericity`).
     sphericity_rel : (k,) float64 those stars' diameters / l.
     design_ref : CMesh, what the as-built mesh is compared with (the design, or its
@@ -194,13 +200,15 @@ class AsBuiltMetrics:
         ``max_dev_rel``, ``min``, ``max`` over the ``measured`` edges (the definitions
         of ``fabkit check``), and with node covariances ``std_rel`` noise-corrected,
         ``std_rel_raw``, ``std_rel_ci95``, ``noise_rel`` (:func:`spread_sections`).
+    as_built_problem : None, or one line saying why there is no ``as_built`` mesh (with
+        the count of certain nodes and what was measured instead).
     """
 
     positions: FloatArray
     directions: FloatArray
     found: NDArray[np.bool_]
-    as_built: CMesh
-    metrics: solver.Metrics
+    as_built: CMesh | None
+    metrics: solver.Metrics | None
     sphericity: dict[str, float]
     sphericity_rel: FloatArray
     design_ref: CMesh
@@ -213,6 +221,15 @@ class AsBuiltMetrics:
     distances: FloatArray = field(repr=False)
     edge_length: dict[str, Any] = field(default_factory=dict)
     certain: NDArray[np.bool_] | None = None
+    as_built_problem: str | None = None
+
+    @property
+    def length(self) -> float:
+        """l, mm: the mean edge length of the as-built mesh (``metrics``), or without one
+        the mean over the ``measured`` edges (``edge_length["mean"]``)."""
+        if self.metrics is not None:
+            return float(self.metrics.edge_length.mean)
+        return float(self.edge_length["mean"])
 
     @property
     def used(self) -> NDArray[np.bool_]:
@@ -302,31 +319,37 @@ def measure(
         signed distances to the strip model are measured too.
     metadata : ``metadata`` of the as-built mesh.
     seed : seeds the bootstrap intervals.
+
+    The edge and star statistics need only the edges and stars of certain nodes, not
+    closed faces: when the certain nodes leave no as-built mesh ``solver.check`` can
+    measure (no face with all its nodes certain, no interior vertex), they are measured
+    without it (``as_built`` and ``metrics`` None, ``as_built_problem`` says so).
+
+    Raises
+    ------
+    MeshError : no edge of the design has both its nodes certain, or no star has its
+        node and neighbours certain: nothing to measure (one line with the counts).
     """
     mesh, N, delta = model.mesh, model.normals, model.delta
     found, dirs = fit.found, fit.directions
     use = fit.certain
+    counts = f"the {int(use.sum())} of {len(use)} nodes found with certainty"
     # the as-built mesh: central nodes (walls) or top nodes (top, as the paper measured)
     built = fit.positions if model.surface == "walls" else fit.positions + delta * dirs
-    as_built = found_submesh(
-        mesh, np.nan_to_num(built), np.where(found[:, None], dirs, N), use, metadata=metadata
-    )
-    try:
-        metrics = solver.check(as_built)
-    except MeshError as exc:  # e.g. no interior star left: nothing to measure
-        raise MeshError(
-            f"the {int(use.sum())} of {len(use)} nodes found with certainty leave no mesh to "
-            f"measure ({exc}): the scan covers too little of the model or is too sparse"
-        ) from None
+    as_built, metrics, problem = _as_built_mesh(mesh, built, dirs, N, found, use, metadata)
     E = mesh.edges
     # the statistics use every edge between two certain nodes (edges.measured counts them)
     ef: NDArray[np.bool_] = np.asarray(use[E].all(axis=1), dtype=bool)
-    if not ef.any():
-        raise MeshError("no edge of the design has both its nodes found with certainty")
+    if not ef.any():  # nothing to measure at all
+        no_edge = "no edge of the design has both its nodes found with certainty"
+        raise MeshError(_nothing(counts, problem, no_edge))
     lbar = float(np.mean(edge_lengths(np.nan_to_num(built), E[ef])))
-    # every star whose nodes were all found, not only those left closed in the as-built
-    # mesh: a missing node drops whole faces, and with them stars it is not part of
-    stars, sph_rel, sph_summary = star_sphericity(mesh, built, dirs, use, lbar)
+    try:
+        # every star whose nodes were all found, not only those left closed in the as-built
+        # mesh: a missing node drops whole faces, and with them stars it is not part of
+        stars, sph_rel, sph_summary = star_sphericity(mesh, built, dirs, use, lbar)
+    except MeshError as exc:  # no star: the sphericity cannot be measured
+        raise MeshError(_nothing(counts, problem, str(exc))) from None
     edge_section, sph_noise = spread_sections(
         mesh, np.nan_to_num(built), np.nan_to_num(dirs), fit.covariance, ef, stars, sph_rel,
         seed=seed,
@@ -361,4 +384,42 @@ def measure(
         distances=dist,
         edge_length=edge_section,
         certain=np.asarray(use, dtype=bool),
+        as_built_problem=None
+        if problem is None
+        else (
+            f"{counts} leave no as-built mesh to check ({problem}): edge length and "
+            f"sphericity are over the {int(ef.sum())} edges and {len(stars)} stars of "
+            "certain nodes; angle, radius and metrics are null and as_built.cmesh.json is "
+            "not written"
+        ),
     )
+
+
+def _nothing(counts: str, problem: str | None, why: str) -> str:
+    """The one-line refusal of :func:`measure` (``counts``: the certain nodes)."""
+    why = why if problem is None else f"{problem}; {why}"
+    return (
+        f"{counts} leave no mesh to measure ({why}): the scan covers too little of the model "
+        "or is too sparse"
+    )
+
+
+def _as_built_mesh(
+    mesh: CMesh,
+    built: FloatArray,
+    dirs: FloatArray,
+    N: FloatArray,
+    found: NDArray[np.bool_],
+    use: NDArray[np.bool_],
+    metadata: dict[str, Any] | None,
+) -> tuple[CMesh | None, solver.Metrics | None, str | None]:
+    """The as-built mesh of the certain nodes and its ``solver.check``, or ``(None, None,
+    why)`` when they leave no mesh it can measure (no face with every node certain, no
+    interior vertex, ...)."""
+    try:
+        as_built = found_submesh(
+            mesh, np.nan_to_num(built), np.where(found[:, None], dirs, N), use, metadata=metadata
+        )
+        return as_built, solver.check(as_built), None
+    except MeshError as exc:
+        return None, None, str(exc)

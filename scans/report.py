@@ -39,6 +39,9 @@ FloatArray = NDArray[np.float64]
 
 #: The files :meth:`ScanReport.write` writes, in the order it lists them.
 OUTPUTS = ("report.json", "report.html", "nodes.csv", "edges.csv", "as_built.cmesh.json")
+#: The one output :meth:`ScanReport.write` may leave out (no as-built mesh): an earlier
+#: run's copy in the folder is removed then.
+STALE_MESH = r"^as_built\.cmesh\.json$"
 
 
 @dataclass(frozen=True)
@@ -49,7 +52,10 @@ class ScanReport:
     ----------
     report : dict, the JSON report.
     design : CMesh, the design (mm).
-    as_built : CMesh, the as-built central mesh (faces whose nodes were all found).
+    as_built : CMesh, the as-built central mesh (faces whose nodes were all found with
+        certainty), or None when those leave no mesh ``solver.check`` can measure
+        (``report.json``'s ``as_built.problem`` says why; as_built.cmesh.json is not
+        written).
     nodes : NodeFit, per-node fits in the design frame (after the rigid best fit).
     node_table : list of dict, one row per design node (nodes.csv).
     edge_table : list of dict, one row per design edge (edges.csv).
@@ -63,7 +69,7 @@ class ScanReport:
 
     report: dict[str, Any]
     design: CMesh
-    as_built: CMesh
+    as_built: CMesh | None
     nodes: NodeFit
     node_table: list[dict[str, Any]]
     edge_table: list[dict[str, Any]]
@@ -82,7 +88,13 @@ class ScanReport:
 
         The stars are every one whose node and neighbours were found (the
         report's ``sphericity``), a superset of the as-built mesh's closed stars.
+        Without an as-built mesh the edges are the measured ones (``edges.csv``'s
+        ``found``), relative to their mean.
         """
+        if self.as_built is None:
+            L = np.array([r["length"] for r in self.edge_table if r["found"]], dtype=np.float64)
+            dev = (L - L.mean()) / L.mean() if len(L) else L
+            return {"edge_dev_rel": dev, "sphericity_rel": self.sphericity_rel}
         m = solver.check(self.as_built)
         return {"edge_dev_rel": m.edge_dev_rel, "sphericity_rel": self.sphericity_rel}
 
@@ -123,7 +135,7 @@ class ScanReport:
                 )
             )
         A = self.as_built
-        return html_table("ScanReport", rows, mesh_svg(A.vertices, A.edges))
+        return html_table("ScanReport", rows, "" if A is None else mesh_svg(A.vertices, A.edges))
 
     def to_html(self, path: str | os.PathLike[str]) -> Path:
         """Write the self-contained HTML report (embedded PNGs) to ``path``."""
@@ -132,7 +144,8 @@ class ScanReport:
     def write(
         self, out_dir: str | os.PathLike[str], inputs: tuple[str | os.PathLike[str], ...] = ()
     ) -> list[Path]:
-        """Write report.json, report.html, nodes.csv, edges.csv and as_built.cmesh.json.
+        """Write report.json, report.html, nodes.csv, edges.csv and as_built.cmesh.json
+        (not when there is no as-built mesh, :attr:`as_built` None); returns the paths.
 
         All of them or none (:class:`solver.io.OutputFolder`); refuses
         (:class:`solver.io.OutputError`) to overwrite any of ``inputs``.
@@ -226,13 +239,19 @@ def write_all(rep: ScanReport, out: Path, inputs: tuple[Path, ...] = ()) -> list
     # everything that can fail is rendered before the first file is written
     page = render_html(rep)
     text = dumps(rep.report)
-    with OutputFolder(out, inputs=inputs, error=OutputError) as folder:
-        solver.write(rep.as_built, folder.path("as_built.cmesh.json"))
+    # without an as-built mesh, an earlier run's as_built.cmesh.json is removed (it would
+    # not belong to this report), unless it is one of the inputs
+    mesh_file = (out / "as_built.cmesh.json").resolve()
+    owned = None if any(Path(p).resolve() == mesh_file for p in inputs) else STALE_MESH
+    with OutputFolder(out, inputs=inputs, error=OutputError, owned=owned) as folder:
+        if rep.as_built is not None:
+            solver.write(rep.as_built, folder.path("as_built.cmesh.json"))
         _write_csv(folder.path("nodes.csv"), rep.node_table)
         _write_csv(folder.path("edges.csv"), rep.edge_table)
         folder.write_text("report.html", page)
         folder.write_text("report.json", text)
-    return [out / name for name in OUTPUTS]
+    skip = () if rep.as_built is not None else ("as_built.cmesh.json",)
+    return [out / name for name in OUTPUTS if name not in skip]
 
 
 def write_html(rep: ScanReport, path: Path) -> Path:

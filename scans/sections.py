@@ -156,34 +156,38 @@ def _design_metrics(m: solver.Metrics) -> dict[str, Any]:
     }
 
 
+#: The keys of the report's ``angle`` (``solver.check``'s angle summary).
+ANGLE_KEYS = ("mean_deg", "std_deg", "max_dev_deg", "cos_max_dev")
+
+
 def metrics_sections(measured: AsBuiltMetrics) -> dict[str, Any]:
     """``edge_length``, ``sphericity``, ``angle``, ``radius``, ``edges`` and ``comparison``.
 
     ``edge_length`` and ``sphericity`` are over the edges and stars of certain nodes
     (``edges.measured`` counts exactly those edges), ``std_rel`` noise-corrected
     (:func:`scans.asbuilt.spread_sections`); ``angle`` and ``metrics`` are
-    ``solver.check`` of the as-built mesh (its closed faces)."""
+    ``solver.check`` of the as-built mesh (its closed faces). Without an as-built mesh
+    (``measured.as_built`` None: the certain nodes close no measurable face) the keys
+    of ``angle`` and ``radius`` are None (null)."""
     m = measured.metrics
-    el, an = m.edge_length, m.angle
     ef = measured.measured
-    return {
-        "edge_length": dict(measured.edge_length)
-        or {
+    angle = dict.fromkeys(ANGLE_KEYS) if m is None else {k: getattr(m.angle, k) for k in ANGLE_KEYS}
+    edge_length = dict(measured.edge_length)
+    if not edge_length and m is not None:
+        el = m.edge_length
+        edge_length = {
             "mean": el.mean,
             "std": el.std,
             "std_rel": el.std_rel,
             "max_dev_rel": el.max_dev_rel,
             "min": el.min,
             "max": el.max,
-        },
+        }
+    return {
+        "edge_length": edge_length,
         "sphericity": dict(measured.sphericity),
-        "angle": {
-            "mean_deg": an.mean_deg,
-            "std_deg": an.std_deg,
-            "max_dev_deg": an.max_dev_deg,
-            "cos_max_dev": an.cos_max_dev,
-        },
-        "radius": m.radius,
+        "angle": angle,
+        "radius": None if m is None else m.radius,
         "edges": {"measured": int(ef.sum()), "total": int(len(ef))},
         "comparison": {
             "edge_dev_rel": stats(measured.edge_dev_rel[ef]),
@@ -220,6 +224,8 @@ def report_dict(
     (:meth:`scans.tolerance.ToleranceResult.to_dict`), placed after ``distance``.
     """
     status, warnings = status_and_warnings(reg, recovered.fit.found)
+    if measured.as_built_problem is not None:
+        warnings.append(measured.as_built_problem)
     return {
         "format": REPORT_FORMAT,
         "version": REPORT_VERSION,
@@ -235,7 +241,7 @@ def report_dict(
         **metrics_sections(measured),
         "distance": distance_section(measured.distances),
         **({} if tolerance is None else {"tolerance": tolerance}),
-        "metrics": measured.metrics.to_dict(),
+        "metrics": None if measured.metrics is None else measured.metrics.to_dict(),
     }
 
 
@@ -316,5 +322,5 @@ def edge_table(design: CMesh, measured: AsBuiltMetrics) -> list[dict[str, Any]]:
         measured.design_lengths,
         measured.measured,
         measured.edge_dev_rel,
-        float(measured.metrics.edge_length.mean),
+        measured.length,
     )

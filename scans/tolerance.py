@@ -299,7 +299,7 @@ def evaluate(
     if source is None:
         default = (e_tol, s_tol) == DEFAULT_TOLERANCE
         source = DEFAULT_SOURCE if default else "given (--tolerance / tolerance=)"
-    l = float(measured.metrics.edge_length.mean)
+    l = measured.length
     E = design.edges
     ef = np.flatnonzero(measured.measured)
     lengths = measured.lengths[ef]

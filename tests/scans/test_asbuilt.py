@@ -55,7 +55,9 @@ def test_a_star_with_a_missing_neighbour_is_not_measured():
 
 
 def test_too_few_certain_nodes_is_one_clear_error(small_quad_stages, monkeypatch):
-    """Nodes found only along the boundary leave no interior star: one clear error with the
+    """Nodes found only along the boundary leave no as-built mesh to check: the edges and
+    the few stars of certain nodes are measured without it (a warning with the counts);
+    certain nodes no two of which share an edge leave nothing: one clear error with the
     counts (not the solver's internal message alone), and analyze names the scan."""
     import dataclasses
 
@@ -73,6 +75,14 @@ def test_too_few_certain_nodes_is_one_clear_error(small_quad_stages, monkeypatch
     ring[E[b[E[:, 0]], 1]] = True
     ring[E[b[E[:, 1]], 0]] = True
     fit = dataclasses.replace(s.nodes.fit, found=s.nodes.fit.found & ring)
+    m = measure(s.loaded.model, fit)
+    assert m.as_built is None and m.measured.any()
+    assert m.as_built_problem is not None
+    assert "of 120 nodes found with certainty leave no as-built mesh" in m.as_built_problem
+    alone = np.zeros(len(ring), dtype=bool)
+    for v in range(len(ring)):  # no two of them share an edge
+        alone[v] = not alone[E[(E == v).any(axis=1)]].any()
+    fit = dataclasses.replace(s.nodes.fit, found=s.nodes.fit.found & alone)
     with pytest.raises(MeshError, match=r"of 120 nodes found with certainty leave no mesh") as e:
         measure(s.loaded.model, fit)
     msg = str(e.value)
