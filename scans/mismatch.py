@@ -47,13 +47,16 @@ above ``limit`` its ``status`` is ``"mismatch"``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .model import StripModel, grid_walls, t_range, wall_points
+from solver.geometry import edge_lengths
+
+from .model import StripModel, t_range, wall_points
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -70,9 +73,11 @@ COVERED = 0.75
 #: to the nearest other design wall): a missing wall reads unsupported while its
 #: neighbours are built less than the rest of the clearance towards it.
 CLEARANCE_SHARE = 0.5
-#: The clearance is measured to samples of the other walls about l / this apart (it
-#: reads at most sqrt(c^2 + (l/50)^2) for a clearance c: +0.004 l at 0.1 l).
-CLEARANCE_SAMPLES = 25
+#: The clearance is measured to the other walls cut into cells about l / this wide
+#: (:func:`wall_cells`) ...
+CLEARANCE_SAMPLES = 6
+#: ... for this many middle samples at a time (bounded memory on large models).
+CLEARANCE_CHUNK = 8192
 #: Scan points farther than this times l from every design wall are off the design.
 OFF_DISTANCE = 0.1
 #: The scan's support radius: this many times the scan's median point spacing (at least
@@ -196,26 +201,68 @@ def middle_samples(model: StripModel) -> tuple[FloatArray, IntArray]:
     return P, edge
 
 
+def wall_cells(model: StripModel, h: float) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+    """Every wall cut into cells at most ``h`` by ``h`` (in ``s`` and ``t``): their centres,
+    their edge vectors along ``s`` and ``t`` (the cell is ``centre + u es + v et``, ``|u|,
+    |v| <= 1/2``, to first order) and the wall of each, all ``(c, 3)`` / ``(c,)``."""
+    V, N, E, delta = model.mesh.vertices, model.normals, model.mesh.edges, model.delta
+    lo, hi = t_range(model.surface)
+    ns = np.maximum(1, np.ceil(edge_lengths(V, E) / h)).astype(np.int64)
+    nt = max(1, math.ceil((hi - lo) * delta / h))
+    per = ns * nt
+    edge = np.repeat(np.arange(len(E), dtype=np.int64), per)
+    local = np.arange(len(edge)) - np.repeat(np.cumsum(per) - per, per)
+    s = (local // nt + 0.5) / ns[edge]
+    t = lo + (hi - lo) * (local % nt + 0.5) / nt
+    P, _ = wall_points(V, N, E, delta, s, t, edge)
+    a, b = E[edge, 0], E[edge, 1]
+    es = (V[b] - V[a] + (t * delta)[:, None] * (N[b] - N[a])) / ns[edge][:, None]
+    et = delta * ((1 - s)[:, None] * N[a] + s[:, None] * N[b]) * ((hi - lo) / nt)
+    return P, es, et, edge
+
+
+def _cell_distances(D: FloatArray, es: FloatArray, et: FloatArray) -> FloatArray:
+    """|D - u es - v et| with (u, v) the in-plane coordinates of D clamped to the cell."""
+    g11 = np.einsum("ij,ij->i", es, es)
+    g12 = np.einsum("ij,ij->i", es, et)
+    g22 = np.einsum("ij,ij->i", et, et)
+    a = np.einsum("ij,ij->i", D, es)
+    b = np.einsum("ij,ij->i", D, et)
+    det = g11 * g22 - g12**2
+    u = np.clip((g22 * a - g12 * b) / det, -0.5, 0.5)
+    v = np.clip((g11 * b - g12 * a) / det, -0.5, 0.5)
+    return np.asarray(np.linalg.norm(D - u[:, None] * es - v[:, None] * et, axis=1))
+
+
 def clearance(model: StripModel, M: FloatArray, edge: IntArray) -> FloatArray:
     """(m,) float64 mm: for each middle sample ``M`` (of wall ``edge``), the distance to
-    the nearest other design wall (samples about l / :data:`CLEARANCE_SAMPLES` apart), from
-    the design alone; ``inf`` beyond ``SUPPORT_MAX * l / CLEARANCE_SHARE``."""
+    the nearest other design wall, from the design alone; ``inf`` beyond
+    ``SUPPORT_MAX * l / CLEARANCE_SHARE``.
+
+    The other walls are cut into cells about l / :data:`CLEARANCE_SAMPLES` wide
+    (:func:`wall_cells`) and the distance to each cell within reach is measured in
+    the cell's plane (exact for planar walls), so a coarse cut suffices (the 40 x 30
+    model's 58 000 samples in under a second).
+    """
     from scipy.spatial import cKDTree
 
     L = model.length
-    P, _, pe = grid_walls(
-        model.mesh,
-        L / CLEARANCE_SAMPLES,
-        delta=model.delta,
-        normals=model.normals,
-        surface=model.surface,
-    )
+    h = L / CLEARANCE_SAMPLES
+    C, es, et, ce = wall_cells(model, h)
     reach = SUPPORT_MAX * L / CLEARANCE_SHARE
-    pairs = cKDTree(M).sparse_distance_matrix(cKDTree(P), reach, output_type="ndarray")
-    i, j, v = pairs["i"], pairs["j"], pairs["v"]
-    other = edge[i] != pe[j]
+    ctree = cKDTree(C)
     c = np.full(len(M), np.inf)
-    np.minimum.at(c, i[other], v[other])
+    for lo in range(0, len(M), CLEARANCE_CHUNK):
+        Mc = M[lo : lo + CLEARANCE_CHUNK]
+        # a cell at most h by h lies within h / sqrt(2) of its centre
+        pairs = cKDTree(Mc).sparse_distance_matrix(ctree, reach + h / math.sqrt(2.0),
+                                                   output_type="ndarray")  # fmt: skip
+        i, j = pairs["i"], pairs["j"]
+        other = edge[lo + i] != ce[j]
+        i, j = i[other], j[other]
+        d = _cell_distances(Mc[i] - C[j], es[j], et[j])
+        near = d <= reach
+        np.minimum.at(c, lo + i[near], d[near])
     return c
 
 
