@@ -242,7 +242,7 @@ def clearance(model: StripModel, M: FloatArray, edge: IntArray) -> FloatArray:
     The other walls are cut into cells about l / :data:`CLEARANCE_SAMPLES` wide
     (:func:`wall_cells`) and the distance to each cell within reach is measured in
     the cell's plane (exact for planar walls), so a coarse cut suffices (the 40 x 30
-    model's 58 000 samples in under a second).
+    model's 58 000 samples in about a second on the shared machine).
     """
     from scipy.spatial import cKDTree
 
