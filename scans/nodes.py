@@ -227,6 +227,74 @@ class Faces(NamedTuple):
 MIN_FACE_SHARE = 0.1
 
 
+def _face_em(
+    A: FloatArray,
+    Ainv: FloatArray,
+    z: FloatArray,
+    x: FloatArray,
+    p: float,
+    s2: float,
+    half: float,
+    s2_min: float,
+    iters: int,
+) -> tuple[FloatArray, float, float, float]:
+    """EM of the two-face mixture from ``x, p, s2``: the fit, s2, p and its log-likelihood."""
+    r = z - A @ x
+    for _ in range(iters):
+        dp, dm = r - half, r + half
+        lp = -0.5 * dp**2 / s2 + math.log(max(p, 1e-12))
+        lm = -0.5 * dm**2 / s2 + math.log(max(1 - p, 1e-12))
+        g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
+        p_new = float(np.mean(g))
+        s2 = max(float(np.mean(g * dp**2 + (1 - g) * dm**2)), s2_min)
+        x_new = np.asarray(Ainv @ (A.T @ (z - half * (2 * g - 1))), dtype=np.float64)
+        moved = float(np.max(np.abs(x_new - x))) if len(x) else 0.0
+        x, p = x_new, p_new
+        r = z - A @ x
+        if moved < 1e-4 * half:
+            break
+    return x, s2, p, _mixture_loglik(r, half, s2, p)
+
+
+def _mixture_loglik(r: FloatArray, half: float, s2: float, p: float) -> float:
+    """Log-likelihood of residuals ``r`` of faces at ``± half`` (shares p, 1 - p), variance s2."""
+    lp = -0.5 * (r - half) ** 2 / s2 + math.log(max(p, 1e-300))
+    lm = -0.5 * (r + half) ** 2 / s2 + math.log(max(1 - p, 1e-300))
+    return float(np.sum(np.logaddexp(lp, lm)) - 0.5 * len(r) * math.log(2 * math.pi * s2))
+
+
+def face_offset_variance(A: FloatArray, r: FloatArray, half: float, s2: float, p: float) -> float:
+    """Variance of the mid-surface offset ``x[0]`` of a two-face fit: the inverse observed
+    information of the mixture likelihood in ``(x, p)`` (Louis: the complete-data
+    information minus what the unknown faces of the points take away).
+
+    Each point's face probability γ from its residual ``r``; the information on x is
+    ``Σ a aᵀ (1 - 4 half² γ (1 - γ) / s2) / s2``: a point whose face is certain counts
+    as in a plain fit, one between the faces counts less, and the share p, fitted
+    too, couples to the offset. Well-separated faces (``half ≫ σ``) give
+    ``s2 [(AᵀA)⁻¹]₀₀``; faces that the noise does not separate give a larger
+    variance, and ``inf`` where the likelihood is not at a maximum in ``(x, p)``
+    (one face taken for two).
+    """
+    lp = -0.5 * (r - half) ** 2 / s2 + math.log(max(p, 1e-300))
+    lm = -0.5 * (r + half) ** 2 / s2 + math.log(max(1 - p, 1e-300))
+    g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
+    gg = g * (1 - g)
+    w = (1.0 - 4.0 * half**2 * gg / s2) / s2
+    q = p * (1 - p)
+    k = A.shape[1]
+    info = np.empty((k + 1, k + 1))
+    info[:k, :k] = (A * w[:, None]).T @ A
+    info[:k, k] = info[k, :k] = A.T @ ((2.0 * half / s2) * gg / max(q, 1e-300))
+    info[k, k] = float(np.sum((g / max(p, 1e-300) - (1 - g) / max(1 - p, 1e-300)) ** 2))
+    try:
+        Lc = np.linalg.cholesky(info)
+    except np.linalg.LinAlgError:
+        return math.inf
+    e0 = np.linalg.solve(Lc, np.eye(k + 1)[:, 0])
+    return float(e0 @ e0)
+
+
 def two_faces(
     A: FloatArray,
     Ainv: FloatArray,
@@ -244,36 +312,45 @@ def two_faces(
     face with more points. EM on a two-face mixture: each point's face
     probability from its residual (two Gaussians of a common σ at ``± half``),
     then the mid-surface by least squares of the points moved onto it
-    (``z - half (2γ - 1)``; ``Ainv = (AᵀA)⁻¹``). Where both faces hold at least
-    :data:`MIN_FACE_SHARE` of the points that is the fit; where one face is
-    seen, the mid-surface lies ``half`` to one side of it, which one is unknown:
-    the fit stays on the face (``params``) with ``bias_var = half²``.
+    (``z - half (2γ - 1)``; ``Ainv = (AᵀA)⁻¹``). The EM starts from the plain
+    fit with even shares and from the plain fit moved half a thickness either way
+    (one face seen), and of the three fits the one with the sharpest faces (the
+    smallest σ) is kept: the faces' noise is the scanner's, and the wrong local
+    optima need a broader σ to cover the points (a single face split between two
+    faces, which the plain start alone can converge to; two faces merged into
+    one tilted face). The likelihood itself does not tell them apart where the
+    faces are seen unevenly along the wall: a tilted plane absorbs the face change.
+
+    Where both faces hold at least :data:`MIN_FACE_SHARE` of the points, that is
+    the fit, and ``bias_var`` is what the points' unknown faces add to the offset's
+    variance (:func:`face_offset_variance` minus ``σ² [(AᵀA)⁻¹]₀₀``). Where one
+    face is seen, or the faces are not resolved, the mid-surface lies ``half`` to
+    one side of the plain fit, which one is unknown: the fit stays on the face
+    (``params``) with ``bias_var = half²``.
     """
     n = len(z)
-    x = np.asarray(params, dtype=np.float64)
-    r = z - A @ x
-    s2 = max(float(np.var(r)) - half**2, floor**2, (0.05 * half) ** 2)
-    p = 0.5
-    for _ in range(iters):
-        dp, dm = r - half, r + half
-        lp = -0.5 * dp**2 / s2 + math.log(max(p, 1e-12))
-        lm = -0.5 * dm**2 / s2 + math.log(max(1 - p, 1e-12))
-        g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
-        p_new = float(np.mean(g))
-        s2 = max(float(np.mean(g * dp**2 + (1 - g) * dm**2)), floor**2, (0.05 * half) ** 2)
-        x_new = np.asarray(Ainv @ (A.T @ (z - half * (2 * g - 1))), dtype=np.float64)
-        moved = float(np.max(np.abs(x_new - x))) if len(x) else 0.0
-        x, p = x_new, p_new
-        r = z - A @ x
-        if moved < 1e-4 * half:
-            break
+    x0 = np.asarray(params, dtype=np.float64)
+    r0 = z - A @ x0
+    s2_min = max(floor**2, (0.05 * half) ** 2)
+    v0 = float(np.var(r0))
+    shift = np.zeros(len(x0))
+    shift[0] = half  # A's first column is the constant: the offset
+    best = None
+    for sign, p in ((0.0, 0.5), (-1.0, 0.9), (1.0, 0.1)):
+        s2 = max(v0 - 4 * p * (1 - p) * half**2, s2_min)
+        fit = _face_em(A, Ainv, z, x0 + sign * shift, p, s2, half, s2_min, iters)
+        if best is None or fit[1] < best[1] * (1 - 1e-9):
+            best = fit
+    assert best is not None
+    x, s2, p, _ = best
     k = min(p, 1 - p)
     if k >= MIN_FACE_SHARE and k * n >= 5:
-        return Faces(x, math.sqrt(s2), 0.0, p)
+        var = face_offset_variance(A, z - A @ x, half, s2, p)
+        if math.isfinite(var):
+            return Faces(x, math.sqrt(s2), max(0.0, var - s2 * float(Ainv[0, 0])), p)
     # one face seen: the plain fit lies on it; its noise is the spread about that fit
-    r0 = z - A @ params
     s0 = max(1.4826 * _median(np.abs(r0)), floor)
-    return Faces(np.asarray(params, dtype=np.float64), s0, half**2, 1.0 if p > 0.5 else 0.0)
+    return Faces(x0, s0, half**2, 1.0 if p > 0.5 else 0.0)
 
 
 def _band_objective(
@@ -561,16 +638,32 @@ def _hinge_line(
     d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
     mu = 1e-3
     offsets = np.array([f.offset for f in fits])
-    b = (Nk * (w * offsets)[:, None]).sum(axis=0)
-    c_ref = c0 + win.t_mid * d0
-    Mreg = A + mu * np.outer(d, d)
-    x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
     var = np.minimum([f.var for f in fits], win.length**2)
-    S = (Nk * (w**2 * var)[:, None]).T @ Nk
+    # the point: the planes weighted by their offsets' inverse variances (the best linear
+    # unbiased intersection); a wall seen on one face or fitted from few points counts less
+    wp = _offset_weights(var)
+    Ap = (Nk * wp[:, None]).T @ Nk
+    b = (Nk * (wp * offsets)[:, None]).sum(axis=0)
+    c_ref = c0 + win.t_mid * d0
+    Mreg = Ap + mu * np.outer(d, d)
+    x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
+    S = (Nk * (wp**2 * var)[:, None]).T @ Nk
     Minv = np.linalg.inv(Mreg)
     Pd = np.eye(3) - np.outer(d, d)
     C = Pd @ Minv @ S @ Minv @ Pd * misfit_factor(Nk @ x0 - offsets, var)
     return d, x0, 0.5 * (C + C.T)
+
+
+def _offset_weights(var: FloatArray) -> FloatArray:
+    """Weights (summing to 1) of the wall planes in a node's intersection: ``1 / var``.
+
+    Walls without a finite variance (a singular fit) share what is left equally.
+    """
+    ok = np.isfinite(var) & (var > 0)
+    if not ok.all():
+        return np.full(len(var), 1.0 / len(var))
+    inv = 1.0 / var
+    return np.asarray(inv / inv.sum(), dtype=np.float64)
 
 
 def misfit_factor(r: FloatArray, var: FloatArray) -> float:

@@ -42,7 +42,9 @@ def test_two_faces_finds_the_mid_surface_of_faces_seen_unevenly():
     f = two_faces(A, Ainv, z, plain, HALF, floor=1e-4 * L)
     assert f.params[0] == pytest.approx(x_true[0], abs=0.1 * HALF)
     assert f.params[1] == pytest.approx(x_true[1], abs=0.003)
-    assert f.bias_var == 0.0 and MIN_FACE_SHARE < f.share < 1 - MIN_FACE_SHARE
+    assert MIN_FACE_SHARE < f.share < 1 - MIN_FACE_SHARE
+    # faces 6.7 sigma apart: the points' faces are nearly certain and add a few per cent
+    assert 0.0 < f.bias_var < 0.1 * f.sigma**2 * Ainv[0, 0]
     assert f.sigma == pytest.approx(0.3 * HALF, rel=0.15)  # the noise within a face
 
 
