@@ -225,6 +225,9 @@ class Faces(NamedTuple):
 
 #: A face counts as seen when it holds at least this share of a wall's points (and 5 points).
 MIN_FACE_SHARE = 0.1
+#: :func:`two_faces`: faces whose noise σ is at most this times half the thickness are
+#: resolved (5 σ apart); a single face split in two needs σ near half the thickness
+RESOLVED = 0.4
 
 
 def _face_em(
@@ -237,8 +240,8 @@ def _face_em(
     half: float,
     s2_min: float,
     iters: int,
-) -> tuple[FloatArray, float, float, float]:
-    """EM of the two-face mixture from ``x, p, s2``: the fit, s2, p and its log-likelihood."""
+) -> tuple[FloatArray, float, float]:
+    """EM of the two-face mixture from ``x, p, s2``: the fit, s2 and p."""
     r = z - A @ x
     for _ in range(iters):
         dp, dm = r - half, r + half
@@ -253,14 +256,7 @@ def _face_em(
         r = z - A @ x
         if moved < 1e-4 * half:
             break
-    return x, s2, p, _mixture_loglik(r, half, s2, p)
-
-
-def _mixture_loglik(r: FloatArray, half: float, s2: float, p: float) -> float:
-    """Log-likelihood of residuals ``r`` of faces at ``± half`` (shares p, 1 - p), variance s2."""
-    lp = -0.5 * (r - half) ** 2 / s2 + math.log(max(p, 1e-300))
-    lm = -0.5 * (r + half) ** 2 / s2 + math.log(max(1 - p, 1e-300))
-    return float(np.sum(np.logaddexp(lp, lm)) - 0.5 * len(r) * math.log(2 * math.pi * s2))
+    return x, s2, p
 
 
 def face_offset_variance(A: FloatArray, r: FloatArray, half: float, s2: float, p: float) -> float:
@@ -313,13 +309,15 @@ def two_faces(
     probability from its residual (two Gaussians of a common σ at ``± half``),
     then the mid-surface by least squares of the points moved onto it
     (``z - half (2γ - 1)``; ``Ainv = (AᵀA)⁻¹``). The EM starts from the plain
-    fit with even shares and from the plain fit moved half a thickness either way
-    (one face seen), and of the three fits the one with the sharpest faces (the
-    smallest σ) is kept: the faces' noise is the scanner's, and the wrong local
-    optima need a broader σ to cover the points (a single face split between two
-    faces, which the plain start alone can converge to; two faces merged into
-    one tilted face). The likelihood itself does not tell them apart where the
-    faces are seen unevenly along the wall: a tilted plane absorbs the face change.
+    fit with even shares; unless that finds two sharp faces (σ at most
+    :data:`RESOLVED` half: the points are bimodal), also from the plain fit moved
+    half a thickness either way (one face seen), and of the fits the one with the
+    sharpest faces (the smallest σ) is kept: the faces' noise is the scanner's,
+    and the wrong local optima need a broader σ to cover the points (a single
+    face split between two faces, which the plain start alone can converge to;
+    two faces merged into one tilted face). The likelihood itself does not tell
+    them apart where the faces are seen unevenly along the wall: a tilted plane
+    absorbs the face change.
 
     Where both faces hold at least :data:`MIN_FACE_SHARE` of the points, that is
     the fit, and ``bias_var`` is what the points' unknown faces add to the offset's
@@ -335,14 +333,15 @@ def two_faces(
     v0 = float(np.var(r0))
     shift = np.zeros(len(x0))
     shift[0] = half  # A's first column is the constant: the offset
-    best = None
-    for sign, p in ((0.0, 0.5), (-1.0, 0.9), (1.0, 0.1)):
-        s2 = max(v0 - 4 * p * (1 - p) * half**2, s2_min)
-        fit = _face_em(A, Ainv, z, x0 + sign * shift, p, s2, half, s2_min, iters)
-        if best is None or fit[1] < best[1] * (1 - 1e-9):
-            best = fit
-    assert best is not None
-    x, s2, p, _ = best
+    best = _face_em(A, Ainv, z, x0, 0.5, max(v0 - half**2, s2_min), half, s2_min, iters)
+    if best[1] > (RESOLVED * half) ** 2:
+        # not two sharp faces: try one face on either side of the plain fit
+        for sign, p in ((-1.0, 0.9), (1.0, 0.1)):
+            s2 = max(v0 - 4 * p * (1 - p) * half**2, s2_min)
+            fit = _face_em(A, Ainv, z, x0 + sign * shift, p, s2, half, s2_min, iters)
+            if fit[1] < best[1] * (1 - 1e-9):
+                best = fit
+    x, s2, p = best
     k = min(p, 1 - p)
     if k >= MIN_FACE_SHARE and k * n >= 5:
         var = face_offset_variance(A, z - A @ x, half, s2, p)
