@@ -620,12 +620,17 @@ def _hinge_line(
     """The hinge direction and a point on it from the wall planes; None if nearly parallel.
 
     The direction is the eigenvector of ``Σ w_k m_k m_kᵀ`` with the smallest
-    eigenvalue; the point the least-squares intersection of the planes, anchored
-    at the middle of the seen band (top: near the top edge). The third value is
-    the point's covariance across the hinge (3, 3), mm²: the offsets' variances
-    propagated through the intersection, ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹``
-    projected off the hinge. Walls that cross at a small angle leave ``M``
-    nearly singular along them, so the point is uncertain there.
+    eigenvalue (w_k the walls' shares of the points); the point the weighted
+    least-squares intersection of the planes with weights ``1 / var_k`` (the
+    offsets' variances: the best linear unbiased intersection, so a wall seen on
+    one face only, half a thickness off to an unknown side, hardly moves a node
+    that two other walls fix), anchored at the middle of the seen band (top: near
+    the top edge). The third value is the point's covariance across the hinge
+    (3, 3), mm²: the offsets' variances propagated through the intersection,
+    ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹`` with ``M = Σ w_k m_k m_kᵀ`` for these
+    weights, projected off the hinge and scaled by :func:`misfit_factor`. Walls
+    that cross at a small angle leave ``M`` nearly singular along them, so the
+    point is uncertain there.
     """
     Nk = np.array([f.normal for f in fits])
     w = np.array([len(f.points) for f in fits], dtype=np.float64)
