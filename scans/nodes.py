@@ -620,17 +620,12 @@ def _hinge_line(
     """The hinge direction and a point on it from the wall planes; None if nearly parallel.
 
     The direction is the eigenvector of ``Σ w_k m_k m_kᵀ`` with the smallest
-    eigenvalue (w_k the walls' shares of the points); the point the weighted
-    least-squares intersection of the planes with weights ``1 / var_k`` (the
-    offsets' variances: the best linear unbiased intersection, so a wall seen on
-    one face only, half a thickness off to an unknown side, hardly moves a node
-    that two other walls fix), anchored at the middle of the seen band (top: near
-    the top edge). The third value is the point's covariance across the hinge
-    (3, 3), mm²: the offsets' variances propagated through the intersection,
-    ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹`` with ``M = Σ w_k m_k m_kᵀ`` for these
-    weights, projected off the hinge and scaled by :func:`misfit_factor`. Walls
-    that cross at a small angle leave ``M`` nearly singular along them, so the
-    point is uncertain there.
+    eigenvalue; the point the least-squares intersection of the planes, anchored
+    at the middle of the seen band (top: near the top edge). The third value is
+    the point's covariance across the hinge (3, 3), mm²: the offsets' variances
+    propagated through the intersection, ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹``
+    projected off the hinge. Walls that cross at a small angle leave ``M``
+    nearly singular along them, so the point is uncertain there.
     """
     Nk = np.array([f.normal for f in fits])
     w = np.array([len(f.points) for f in fits], dtype=np.float64)
@@ -642,32 +637,16 @@ def _hinge_line(
     d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
     mu = 1e-3
     offsets = np.array([f.offset for f in fits])
-    var = np.minimum([f.var for f in fits], win.length**2)
-    # the point: the planes weighted by their offsets' inverse variances (the best linear
-    # unbiased intersection); a wall seen on one face or fitted from few points counts less
-    wp = _offset_weights(var)
-    Ap = (Nk * wp[:, None]).T @ Nk
-    b = (Nk * (wp * offsets)[:, None]).sum(axis=0)
+    b = (Nk * (w * offsets)[:, None]).sum(axis=0)
     c_ref = c0 + win.t_mid * d0
-    Mreg = Ap + mu * np.outer(d, d)
+    Mreg = A + mu * np.outer(d, d)
     x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
-    S = (Nk * (wp**2 * var)[:, None]).T @ Nk
+    var = np.minimum([f.var for f in fits], win.length**2)
+    S = (Nk * (w**2 * var)[:, None]).T @ Nk
     Minv = np.linalg.inv(Mreg)
     Pd = np.eye(3) - np.outer(d, d)
     C = Pd @ Minv @ S @ Minv @ Pd * misfit_factor(Nk @ x0 - offsets, var)
     return d, x0, 0.5 * (C + C.T)
-
-
-def _offset_weights(var: FloatArray) -> FloatArray:
-    """Weights (summing to 1) of the wall planes in a node's intersection: ``1 / var``.
-
-    Walls without a finite variance (a singular fit) share what is left equally.
-    """
-    ok = np.isfinite(var) & (var > 0)
-    if not ok.all():
-        return np.full(len(var), 1.0 / len(var))
-    inv = 1.0 / var
-    return np.asarray(inv / inv.sum(), dtype=np.float64)
 
 
 def misfit_factor(r: FloatArray, var: FloatArray) -> float:

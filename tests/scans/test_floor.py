@@ -1,5 +1,5 @@
-"""The perfect-build floor on plates (issue #17): the two-face fit and the node's intersection
-checked against Monte Carlo draws with a known mid-surface and node."""
+"""The perfect-build floor on plates (issue #17): the two-face fit checked against Monte Carlo
+draws with a known mid-surface."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from scans.nodes import _fit_node, _offset_weights, _Window, two_faces
-from scans.uncertainty import node_sigmas
+from scans.nodes import two_faces
 
 L = 20.0
 DELTA = 0.25 * L
@@ -64,44 +63,3 @@ def test_a_face_seen_only_at_a_band_edge_is_not_taken_for_a_split_of_the_other()
         if f.bias_var < HALF**2:  # taken as two faces: then the mid-surface is found
             assert abs(f.params[0]) < 0.5 * HALF
     assert np.sum(np.abs(z_scores) > 3) <= 2
-
-
-def test_offset_weights_are_the_inverse_variances():
-    np.testing.assert_allclose(_offset_weights(np.array([1.0, 4.0])), [0.8, 0.2])
-    np.testing.assert_allclose(_offset_weights(np.array([1.0, np.inf])), [0.5, 0.5])
-
-
-def _hex_node(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A three-wall node at 0 (hinge z): walls 1, 2 show both faces, wall 0 one face only."""
-    d = np.array([0.0, 0.0, 1.0])
-    dirs = np.array([[math.cos(a), math.sin(a), 0.0] for a in np.radians([0.0, 120.0, 240.0])])
-    pts = []
-    for k, U in enumerate(dirs):
-        n = 250
-        u = rng.uniform(0.03 * L, 0.3 * L, n)
-        t = rng.uniform(-DELTA, DELTA, n)
-        m = np.cross(d, U)
-        face = np.ones(n) if k == 0 else np.where(rng.random(n) < 0.5, -1.0, 1.0)
-        side = (HALF * face + 0.0025 * L * rng.standard_normal(n))[:, None] * m
-        pts.append(u[:, None] * U + t[:, None] * d + side)
-    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True, thickness=2 * HALF)
-    node = _fit_node(np.concatenate(pts), np.zeros(3), d, (L * dirs, np.tile(d, (3, 1))),
-                     0.03 * L, win)  # fmt: skip
-    assert not isinstance(node, str), node
-    s = node_sigmas(node.covariance[None], d[None])[0]
-    return node.position[:2], s
-
-
-def test_a_node_leans_on_its_walls_by_their_precision_and_says_how_precise_it_is():
-    # the one-face wall's mid-surface is half a thickness to an unknown side; the two
-    # walls that show both faces fix the node, and the covariance matches the error
-    err, pred = [], []
-    for seed in range(20):
-        e, s = _hex_node(np.random.default_rng(seed))
-        err.append(float(np.linalg.norm(e)))
-        pred.append(float(np.hypot(s[0], s[1])))
-    e_rms = math.sqrt(np.mean(np.square(err)))
-    p_rms = math.sqrt(np.mean(np.square(pred)))
-    # weighting the walls by their point counts put it 0.65 HALF off, with a sigma of 4 HALF
-    assert e_rms < 0.25 * HALF
-    assert e_rms / p_rms == pytest.approx(1.0, abs=0.35)
