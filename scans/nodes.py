@@ -271,6 +271,18 @@ def face_offset_variance(A: FloatArray, r: FloatArray, half: float, s2: float, p
     ``s2 [(AᵀA)⁻¹]₀₀``; faces that the noise does not separate give a larger
     variance, and ``inf`` where the likelihood is not at a maximum in ``(x, p)``
     (one face taken for two).
+
+    Parameters
+    ----------
+    A : (n, k) float64 the fit's design matrix (first column the constant: the offset).
+    r : (n,) float64 the points' residuals from the fitted mid-surface, mm.
+    half : half the plate thickness, mm.
+    s2 : the noise variance within a face, mm².
+    p : the share of the points on the face at ``+half``.
+
+    Returns
+    -------
+    float, the variance of the offset, mm² (``inf``: not a maximum).
     """
     lp = -0.5 * (r - half) ** 2 / s2 + math.log(max(p, 1e-300))
     lm = -0.5 * (r + half) ** 2 / s2 + math.log(max(1 - p, 1e-300))

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from scans.nodes import two_faces
+from scans.nodes import Faces, two_faces
 
 L = 20.0
 DELTA = 0.25 * L
@@ -22,13 +22,13 @@ def _wall(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.
     return np.column_stack([np.ones(n), u, t]), u, t
 
 
-def _fit(A: np.ndarray, z: np.ndarray):  # noqa: ANN202 (a test helper)
+def _fit(A: np.ndarray, z: np.ndarray) -> tuple[Faces, float]:
     Ainv = np.linalg.inv(A.T @ A)
     f = two_faces(A, Ainv, z, Ainv @ (A.T @ z), HALF, floor=1e-4 * L)
     return f, f.sigma**2 * float(Ainv[0, 0])
 
 
-def test_offset_variance_of_overlapping_faces_matches_monte_carlo():
+def test_offset_variance_of_overlapping_faces_matches_monte_carlo() -> None:
     # noise 0.45 half: the faces overlap, so which face a point is on is partly unknown;
     # the mixture's observed information says how much that costs, the plain one does not
     err, pred, plain = [], [], []
@@ -47,7 +47,7 @@ def test_offset_variance_of_overlapping_faces_matches_monte_carlo():
     assert math.sqrt(np.mean(plain)) < 0.9 * mc  # without the unknown faces: too small
 
 
-def test_a_face_seen_only_at_a_band_edge_is_not_taken_for_a_split_of_the_other():
+def test_a_face_seen_only_at_a_band_edge_is_not_taken_for_a_split_of_the_other() -> None:
     # one face everywhere, the other on 15 % of the points, all near one band edge (as the
     # plates simulator's viewpoints show a boundary wall): from the plain fit alone the EM
     # split the main face in two on 10 of these 50 walls, half a thickness off
