@@ -219,7 +219,7 @@ class Faces(NamedTuple):
 
     params: FloatArray  # the linear fit's parameters of the mid-surface
     sigma: float  # noise within a face, mm
-    bias_var: float  # variance of the mid-surface left by an unknown face, mm²
+    bias_var: float  # offset variance the unknown face(s) add, mm² (half² if one face seen)
     share: float  # share of the points on the face at +half (0 or 1: one face seen)
 
 
