@@ -220,12 +220,88 @@ class Faces(NamedTuple):
 
     params: FloatArray  # the linear fit's parameters of the mid-surface
     sigma: float  # noise within a face, mm
-    bias_var: float  # variance of the mid-surface left by an unknown face, mm²
+    bias_var: float  # offset variance the unknown face(s) add, mm² (half² if one face seen)
     share: float  # share of the points on the face at +half (0 or 1: one face seen)
 
 
 #: A face counts as seen when it holds at least this share of a wall's points (and 5 points).
 MIN_FACE_SHARE = 0.1
+#: :func:`two_faces`: faces whose noise σ is at most this times half the thickness are
+#: resolved (5 σ apart); a single face split in two needs σ near half the thickness
+RESOLVED = 0.4
+
+
+def _face_em(
+    A: FloatArray,
+    Ainv: FloatArray,
+    z: FloatArray,
+    x: FloatArray,
+    p: float,
+    s2: float,
+    half: float,
+    s2_min: float,
+    iters: int,
+) -> tuple[FloatArray, float, float]:
+    """EM of the two-face mixture from ``x, p, s2``: the fit, s2 and p."""
+    r = z - A @ x
+    for _ in range(iters):
+        dp, dm = r - half, r + half
+        lp = -0.5 * dp**2 / s2 + math.log(max(p, 1e-12))
+        lm = -0.5 * dm**2 / s2 + math.log(max(1 - p, 1e-12))
+        g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
+        p_new = float(np.mean(g))
+        s2 = max(float(np.mean(g * dp**2 + (1 - g) * dm**2)), s2_min)
+        x_new = np.asarray(Ainv @ (A.T @ (z - half * (2 * g - 1))), dtype=np.float64)
+        moved = float(np.max(np.abs(x_new - x))) if len(x) else 0.0
+        x, p = x_new, p_new
+        r = z - A @ x
+        if moved < 1e-4 * half:
+            break
+    return x, s2, p
+
+
+def face_offset_variance(A: FloatArray, r: FloatArray, half: float, s2: float, p: float) -> float:
+    """Variance of the mid-surface offset ``x[0]`` of a two-face fit: the inverse observed
+    information of the mixture likelihood in ``(x, p)`` (Louis: the complete-data
+    information minus what the unknown faces of the points take away).
+
+    Each point's face probability γ from its residual ``r``; the information on x is
+    ``Σ a aᵀ (1 - 4 half² γ (1 - γ) / s2) / s2``: a point whose face is certain counts
+    as in a plain fit, one between the faces counts less, and the share p, fitted
+    too, couples to the offset. Well-separated faces (``half ≫ σ``) give
+    ``s2 [(AᵀA)⁻¹]₀₀``; faces that the noise does not separate give a larger
+    variance, and ``inf`` where the likelihood is not at a maximum in ``(x, p)``
+    (one face taken for two).
+
+    Parameters
+    ----------
+    A : (n, k) float64 the fit's design matrix (first column the constant: the offset).
+    r : (n,) float64 the points' residuals from the fitted mid-surface, mm.
+    half : half the plate thickness, mm.
+    s2 : the noise variance within a face, mm².
+    p : the share of the points on the face at ``+half``.
+
+    Returns
+    -------
+    float, the variance of the offset, mm² (``inf``: not a maximum).
+    """
+    lp = -0.5 * (r - half) ** 2 / s2 + math.log(max(p, 1e-300))
+    lm = -0.5 * (r + half) ** 2 / s2 + math.log(max(1 - p, 1e-300))
+    g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
+    gg = g * (1 - g)
+    w = (1.0 - 4.0 * half**2 * gg / s2) / s2
+    q = p * (1 - p)
+    k = A.shape[1]
+    info = np.empty((k + 1, k + 1))
+    info[:k, :k] = (A * w[:, None]).T @ A
+    info[:k, k] = info[k, :k] = A.T @ ((2.0 * half / s2) * gg / max(q, 1e-300))
+    info[k, k] = float(np.sum((g / max(p, 1e-300) - (1 - g) / max(1 - p, 1e-300)) ** 2))
+    try:
+        Lc = np.linalg.cholesky(info)
+    except np.linalg.LinAlgError:
+        return math.inf
+    e0 = np.linalg.solve(Lc, np.eye(k + 1)[:, 0])
+    return float(e0 @ e0)
 
 
 def two_faces(
@@ -245,36 +321,48 @@ def two_faces(
     face with more points. EM on a two-face mixture: each point's face
     probability from its residual (two Gaussians of a common σ at ``± half``),
     then the mid-surface by least squares of the points moved onto it
-    (``z - half (2γ - 1)``; ``Ainv = (AᵀA)⁻¹``). Where both faces hold at least
-    :data:`MIN_FACE_SHARE` of the points that is the fit; where one face is
-    seen, the mid-surface lies ``half`` to one side of it, which one is unknown:
-    the fit stays on the face (``params``) with ``bias_var = half²``.
+    (``z - half (2γ - 1)``; ``Ainv = (AᵀA)⁻¹``). The EM starts from the plain
+    fit with even shares; unless that finds two sharp faces (σ at most
+    :data:`RESOLVED` half: the points are bimodal), also from the plain fit moved
+    half a thickness either way (one face seen), and of the fits the one with the
+    sharpest faces (the smallest σ) is kept: the faces' noise is the scanner's,
+    and the wrong local optima need a broader σ to cover the points (a single
+    face split between two faces, which the plain start alone can converge to;
+    two faces merged into one tilted face). The likelihood itself does not tell
+    them apart where the faces are seen unevenly along the wall: a tilted plane
+    absorbs the face change.
+
+    Where both faces hold at least :data:`MIN_FACE_SHARE` of the points, that is
+    the fit, and ``bias_var`` is what the points' unknown faces add to the offset's
+    variance (:func:`face_offset_variance` minus ``σ² [(AᵀA)⁻¹]₀₀``). Where one
+    face is seen, or the faces are not resolved, the mid-surface lies ``half`` to
+    one side of the plain fit, which one is unknown: the fit stays on the face
+    (``params``) with ``bias_var = half²``.
     """
     n = len(z)
-    x = np.asarray(params, dtype=np.float64)
-    r = z - A @ x
-    s2 = max(float(np.var(r)) - half**2, floor**2, (0.05 * half) ** 2)
-    p = 0.5
-    for _ in range(iters):
-        dp, dm = r - half, r + half
-        lp = -0.5 * dp**2 / s2 + math.log(max(p, 1e-12))
-        lm = -0.5 * dm**2 / s2 + math.log(max(1 - p, 1e-12))
-        g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
-        p_new = float(np.mean(g))
-        s2 = max(float(np.mean(g * dp**2 + (1 - g) * dm**2)), floor**2, (0.05 * half) ** 2)
-        x_new = np.asarray(Ainv @ (A.T @ (z - half * (2 * g - 1))), dtype=np.float64)
-        moved = float(np.max(np.abs(x_new - x))) if len(x) else 0.0
-        x, p = x_new, p_new
-        r = z - A @ x
-        if moved < 1e-4 * half:
-            break
+    x0 = np.asarray(params, dtype=np.float64)
+    r0 = z - A @ x0
+    s2_min = max(floor**2, (0.05 * half) ** 2)
+    v0 = float(np.var(r0))
+    shift = np.zeros(len(x0))
+    shift[0] = half  # A's first column is the constant: the offset
+    best = _face_em(A, Ainv, z, x0, 0.5, max(v0 - half**2, s2_min), half, s2_min, iters)
+    if best[1] > (RESOLVED * half) ** 2:
+        # not two sharp faces: try one face on either side of the plain fit
+        for sign, p in ((-1.0, 0.9), (1.0, 0.1)):
+            s2 = max(v0 - 4 * p * (1 - p) * half**2, s2_min)
+            fit = _face_em(A, Ainv, z, x0 + sign * shift, p, s2, half, s2_min, iters)
+            if fit[1] < best[1] * (1 - 1e-9):
+                best = fit
+    x, s2, p = best
     k = min(p, 1 - p)
     if k >= MIN_FACE_SHARE and k * n >= 5:
-        return Faces(x, math.sqrt(s2), 0.0, p)
+        var = face_offset_variance(A, z - A @ x, half, s2, p)
+        if math.isfinite(var):
+            return Faces(x, math.sqrt(s2), max(0.0, var - s2 * float(Ainv[0, 0])), p)
     # one face seen: the plain fit lies on it; its noise is the spread about that fit
-    r0 = z - A @ params
     s0 = max(1.4826 * _median(np.abs(r0)), floor)
-    return Faces(np.asarray(params, dtype=np.float64), s0, half**2, 1.0 if p > 0.5 else 0.0)
+    return Faces(x0, s0, half**2, 1.0 if p > 0.5 else 0.0)
 
 
 def _band_objective(
