@@ -492,8 +492,10 @@ def mismatch_table(rows: list[dict[str, Any]], correct: list[dict[str, Any]]) ->
 # ------------------------------------------------------------------ the large models
 def _child(argv: list[str]) -> int:
     """Subprocess entry: ``--child simulate SIM ROWS COLS POINTS DIR`` or
-    ``--child analyze SIM ROWS COLS POINTS DIR`` (prints one JSON line)."""
-    mode, sim, rows, cols, points, folder = argv
+    ``--child analyze SIM ROWS COLS POINTS DIR [thickness|none]`` (prints one JSON line; the
+    plates' thickness is passed to the analysis unless ``none``)."""
+    mode, sim, rows, cols, points, folder, *flag = argv
+    use_thickness = not flag or flag[0] == "thickness"
     d = Path(folder)
     mesh = solver.demo_mesh(int(rows), int(cols))
     if mode == "simulate":
@@ -502,20 +504,22 @@ def _child(argv: list[str]) -> int:
         sc = make_scan(sim, mesh, seed=1, points=int(points), units="m")
         write_ply_points(d / "scan.ply", sc.points)
         np.savez(d / "truth.npz", nodes=sc.nodes, transform=sc.transform, l=sc.l,
-                 edge=sc.edge, sph=sc.sph)  # fmt: skip
+                 edge=sc.edge, sph=sc.sph, thickness=sc.thickness)  # fmt: skip
         return 0
     from scans import analyze
     from scans.errors import ScanError
 
+    tr = np.load(d / "truth.npz")
+    # the plates' thickness, as the accuracy runs pass it (what a builder knows)
+    thickness = float(tr["thickness"]) if use_thickness else 0.0
     t0 = time.perf_counter()
     try:
-        rep = analyze(d / "scan.ply", mesh, seed=0)
+        rep = analyze(d / "scan.ply", mesh, seed=0, thickness=thickness)
     except ScanError as e:
         print(json.dumps({"error": str(e).splitlines()[0], "seconds": time.perf_counter() - t0}))
         return 0
     sec = time.perf_counter() - t0
     r = rep.to_dict()
-    tr = np.load(d / "truth.npz")
     M = np.array(r["registration"]["transform"]) @ tr["transform"]
     here = tr["nodes"] @ M[:3, :3].T + M[:3, 3]
     pos = np.array([[row["x"], row["y"], row["z"]] for row in rep.node_table], dtype=float)
@@ -543,7 +547,8 @@ def run_large(args: argparse.Namespace, sims: list[str]) -> None:
         for rows, cols, pts, limit in cases:
             with tempfile.TemporaryDirectory() as tmp:
                 base = [sys.executable, me, "--child"]
-                tail = [sim, str(rows), str(cols), str(pts), tmp]
+                tail = [sim, str(rows), str(cols), str(pts), tmp,
+                        "thickness" if THICKNESS else "none"]  # fmt: skip
                 subprocess.run(base + ["simulate"] + tail, check=True)
                 res = subprocess.run(base + ["analyze"] + tail, check=True, capture_output=True,
                                      text=True)  # fmt: skip

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from solver import MeshError
 
 from .asbuilt import AsBuiltMetrics, measure
@@ -134,34 +136,40 @@ def analyze(
     check_max_sigma(max_sigma_rel)
     check_thickness(thickness)
     set_threads(threads)
-    loaded = load(
-        scan, design, units=units, surface=surface, width=width, max_points=max_points, seed=seed
-    )
-    reg = register(
-        loaded,
-        seed=seed,
-        seeds=seeds,
-        min_fitness=min_fitness,
-        estimate_scale=estimate_scale,
-        threads=threads,
-    )
-    nodes = recover(
-        loaded,
-        reg,
-        radius=radius,
-        min_confidence=min_confidence,
-        joint_heights=joint_heights,
-        max_sigma_rel=max_sigma_rel,
-        thickness=thickness,
-    )
-    try:
-        measured = measure(
-            loaded.model,
-            nodes.fit,
-            points=nodes.points,
-            metadata=loaded.as_built_metadata(),
+    # BLAS on one thread: the analysis runs its own parallel parts (node fits in processes,
+    # the heights in threads), and its matrix products are small or thin ((n, 3) @ (3, 3)),
+    # where OpenBLAS's threads only contend (on a busy 2-core machine one such product of
+    # 2 M points took 0.1-0.5 s on two threads, 0.05 s on one)
+    with threadpool_limits(limits=1, user_api="blas"):
+        loaded = load(
+            scan, design, units=units, surface=surface, width=width, max_points=max_points,
             seed=seed,
+        )  # fmt: skip
+        reg = register(
+            loaded,
+            seed=seed,
+            seeds=seeds,
+            min_fitness=min_fitness,
+            estimate_scale=estimate_scale,
+            threads=threads,
         )
-    except MeshError as exc:  # too few nodes to measure: name the scan
-        raise ScanError(f"{loaded.name}: {exc}") from None
-    return report(loaded, reg, nodes, measured, seed=seed, tolerance=tol)
+        nodes = recover(
+            loaded,
+            reg,
+            radius=radius,
+            min_confidence=min_confidence,
+            joint_heights=joint_heights,
+            max_sigma_rel=max_sigma_rel,
+            thickness=thickness,
+        )
+        try:
+            measured = measure(
+                loaded.model,
+                nodes.fit,
+                points=nodes.points,
+                metadata=loaded.as_built_metadata(),
+                seed=seed,
+            )
+        except MeshError as exc:  # too few nodes to measure: name the scan
+            raise ScanError(f"{loaded.name}: {exc}") from None
+        return report(loaded, reg, nodes, measured, seed=seed, tolerance=tol)
