@@ -561,11 +561,16 @@ def _hinge_line(
     d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
     mu = 1e-3
     offsets = np.array([f.offset for f in fits])
+    var = np.minimum([f.var for f in fits], win.length**2)
+    # the point by inverse-variance weights: a wall seen on one face only (offset off
+    # by ± t/2) must not pull the node off the walls that fix it to 0.0003 l
+    w = 1.0 / np.maximum(var, (1e-6 * win.length) ** 2)
+    w = w / w.sum()
+    A = (Nk * w[:, None]).T @ Nk
     b = (Nk * (w * offsets)[:, None]).sum(axis=0)
     c_ref = c0 + win.t_mid * d0
     Mreg = A + mu * np.outer(d, d)
     x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
-    var = np.minimum([f.var for f in fits], win.length**2)
     S = (Nk * (w**2 * var)[:, None]).T @ Nk
     Minv = np.linalg.inv(Mreg)
     Pd = np.eye(3) - np.outer(d, d)
