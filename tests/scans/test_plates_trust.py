@@ -151,3 +151,44 @@ def test_plates_node_errors_across_the_hinge_fall_with_the_thickness(plates_runs
         across = np.linalg.norm(e - eh[:, None] * f.directions, axis=1)[f.certain]
         rms[key] = float(np.sqrt(np.mean(across**2))) / L
     assert rms["with"] < 0.7 * rms["without"]
+
+
+def _plate_node(rng, one_face=(0,)):
+    """Four plate walls (thickness 2 HALF) crossing at 60 degrees, both faces seen except on
+    the walls ``one_face`` (only the face at +HALF): the true node is the origin."""
+    a = math.radians(60.0)
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
+                     [-math.cos(a), -math.sin(a), 0]], dtype=float)  # fmt: skip
+    z = np.array([0.0, 0.0, 1.0])
+    pts = []
+    for k, U in enumerate(dirs):
+        u = rng.uniform(0.03 * L, 0.3 * L, 250)
+        t = rng.uniform(-DELTA, DELTA, 250)
+        face = np.ones(250) if k in one_face else np.where(rng.random(250) < 0.5, 1.0, -1.0)
+        P = u[:, None] * U + t[:, None] * z + (HALF * face)[:, None] * np.cross(z, U)
+        pts.append(P + SIGMA * rng.standard_normal(P.shape))
+    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True, thickness=2 * HALF)
+    node = _fit_node(np.concatenate(pts), np.zeros(3), z, (L * dirs, np.tile(z, (4, 1))),
+                     0.03 * L, win)  # fmt: skip
+    assert not isinstance(node, str), node
+    return node
+
+
+def test_a_wall_seen_on_one_face_does_not_pull_the_node_nor_inflate_its_sigma():
+    # a wall seen on one face lies half a thickness to an unknown side of its mid-surface
+    # (variance HALF²); the three walls seen on both faces fix the node to the noise. With
+    # the walls weighted by their points, that wall pulled the node about HALF / 4 off and
+    # the other walls' disagreement with it raised the misfit factor (the node flagged
+    # uncertain, sigma up to 30 times its error): the plates simulator's good nodes.
+    d = np.array([[0.0, 0.0, 1.0]])
+    err, pred = [], []
+    for seed in range(20):
+        node = _plate_node(np.random.default_rng(seed))
+        s = node_sigmas(node.covariance[None], d)[0]
+        err.append(float(np.linalg.norm(node.position[:2])))
+        pred.append(float(np.hypot(s[0], s[1])))
+    e, p = np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.square(pred)))
+    # the noise of walls of 250 points (sigma 0.0025 l) leaves about 0.0007 l; before: 0.0028 l
+    assert e < 0.0012 * L, e / L
+    assert 0.6 < e / p < 1.5, (e / L, p / L)
+    assert max(pred) < 0.002 * L  # far from the 0.01 l threshold
