@@ -449,6 +449,11 @@ class _Window:
         return float(np.hypot(self.r_out, max(abs(self.t_lo), self.t_hi)))
 
 
+#: A point within this distance (relative to l, plus the plate thickness) of the plane of
+#: another wall on its side of the hinge is ambiguous and left out (:func:`_assign_walls`).
+AMBIGUOUS_REL = 0.01
+
+
 class _Wall(NamedTuple):
     """One wall's fit at a node: its tangent plane at the hinge and its points."""
 
@@ -499,6 +504,14 @@ def _assign_walls(
     )  # predicted wall-plane normals, d0 x U (np.cross is slow on small arrays)  # fmt: skip
     dist = np.abs(np.einsum("pi,pi->p", Q, M[best]))
     ok = (np.take_along_axis(cosang, best[:, None], 1)[:, 0] >= np.cos(half)) & (dist <= plane_tol)
+    if len(U) > 1:
+        # near the hinge of walls that cross at a small angle a point lies as close to the
+        # neighbouring wall's plane as noise and thickness blur: it can belong to either,
+        # and such points, the nearest to the hinge, would pin the wall's offset there
+        D = np.abs(Q @ M.T)
+        D[np.arange(len(best)), best] = np.inf
+        D[cosang <= 0] = np.inf  # the walls on the other side of the hinge are far
+        ok &= D.min(axis=1) > AMBIGUOUS_REL * win.length + 2 * win.half_thickness
     return X, best, ok, M
 
 
