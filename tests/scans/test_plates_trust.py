@@ -192,3 +192,40 @@ def test_a_wall_seen_on_one_face_does_not_pull_the_node_nor_inflate_its_sigma():
     assert e < 0.0012 * L, e / L
     assert 0.6 < e / p < 1.5, (e / L, p / L)
     assert max(pred) < 0.002 * L  # far from the 0.01 l threshold
+
+
+def _small_crossing_node(rng, guess_off):
+    """Two strips crossing at 10 degrees (four walls, points down to the hinge), the node
+    at the origin, guessed ``guess_off * L`` off along the walls' bisector."""
+    a = math.radians(10.0)
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
+                     [-math.cos(a), -math.sin(a), 0]])  # fmt: skip
+    z = np.array([0.0, 0.0, 1.0])
+    pts = []
+    for U in dirs:
+        u = rng.uniform(0.0, 0.32 * L, 250)
+        t = rng.uniform(-DELTA, DELTA, 250)
+        pts.append(u[:, None] * U + t[:, None] * z + SIGMA * rng.standard_normal((250, 3)))
+    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True)
+    c0 = guess_off * L * np.array([math.cos(a / 2), math.sin(a / 2), 0.0])
+    node = _fit_node(np.concatenate(pts), c0, z, (L * dirs, np.tile(z, (4, 1))), 0.03 * L, win)
+    assert not isinstance(node, str), node
+    return node
+
+
+def test_points_near_the_hinge_of_walls_at_a_small_angle_do_not_pin_a_wall():
+    # near the hinge of walls crossing at 10 degrees a point is as close to the
+    # neighbouring wall's plane as the noise blurs; assigned to the wrong wall, such points
+    # (the nearest to the hinge, the strongest lever on the offset there) pulled the
+    # walls towards each other: errors 2.6 times the predicted sigma. Left out of both
+    # walls, the sigma covers the error within the 1.3-1.4 left by the guess being off.
+    d = np.array([[0.0, 0.0, 1.0]])
+    err, pred = [], []
+    for seed in range(20):
+        node = _small_crossing_node(np.random.default_rng(seed), 0.03)
+        s = node_sigmas(node.covariance[None], d)[0]
+        err.append(float(np.linalg.norm(node.position[:2])))
+        pred.append(float(np.hypot(s[0], s[1])))
+    e, p = np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.square(pred)))
+    assert e / p < 1.7, (e / L, p / L)  # 2.6 before
+    assert e < 0.0063 * L, e / L  # 0.0070 l before
