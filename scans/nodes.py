@@ -485,7 +485,10 @@ def _assign_walls(
 
     ``U`` holds the unit directions of the walls around the hinge. Returns the
     window's points, the wall of each, whether it is close enough to that wall's
-    predicted plane, and the predicted plane normals.
+    predicted plane (and not within :data:`AMBIGUOUS_REL` l plus the thickness of
+    the predicted plane of another wall on its side of the hinge: near the hinge of
+    walls crossing at a small angle such a point could be either's), and the
+    predicted plane normals.
     """
     R = X - c0
     t = R @ d0
@@ -557,12 +560,16 @@ def _hinge_line(
     """The hinge direction and a point on it from the wall planes; None if nearly parallel.
 
     The direction is the eigenvector of ``Σ w_k m_k m_kᵀ`` with the smallest
-    eigenvalue; the point the least-squares intersection of the planes, anchored
-    at the middle of the seen band (top: near the top edge). The third value is
-    the point's covariance across the hinge (3, 3), mm²: the offsets' variances
-    propagated through the intersection, ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹``
-    projected off the hinge. Walls that cross at a small angle leave ``M``
-    nearly singular along them, so the point is uncertain there.
+    eigenvalue (w_k the walls' shares of the points); the point the least-squares
+    intersection of the planes weighted by the inverse variances of their offsets
+    (a wall seen on one face, off by ± t/2 with variance (t/2)², counts as
+    little as it is known), anchored at the middle of the seen band (top: near
+    the top edge). The third value is the point's covariance across the hinge
+    (3, 3), mm²: the offsets' variances propagated through the intersection,
+    ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹`` with ``M = Σ w_k m_k m_kᵀ`` (these w_k
+    ∝ 1 / var_k) projected off the hinge, times :func:`misfit_factor`. Walls that
+    cross at a small angle leave ``M`` nearly singular along them, so the point is
+    uncertain there.
     """
     Nk = np.array([f.normal for f in fits])
     w = np.array([len(f.points) for f in fits], dtype=np.float64)
