@@ -449,8 +449,9 @@ class _Window:
         return float(np.hypot(self.r_out, max(abs(self.t_lo), self.t_hi)))
 
 
-#: A point within this distance (relative to l, plus the plate thickness) of the plane of
-#: another wall on its side of the hinge is ambiguous and left out (:func:`_assign_walls`).
+#: Where a wall comes within this distance (relative to l, plus the plate thickness) of
+#: another wall on its side of the hinge, its points are ambiguous and left out
+#: (:func:`_assign_walls`: up to 0.058 l from the hinge at a 10° crossing, t = 0).
 AMBIGUOUS_REL = 0.01
 
 
@@ -485,10 +486,10 @@ def _assign_walls(
 
     ``U`` holds the unit directions of the walls around the hinge. Returns the
     window's points, the wall of each, whether it is close enough to that wall's
-    predicted plane (and not within :data:`AMBIGUOUS_REL` l plus the thickness of
-    the predicted plane of another wall on its side of the hinge: near the hinge of
-    walls crossing at a small angle such a point could be either's), and the
-    predicted plane normals.
+    predicted plane (and farther from the hinge than where the wall comes within
+    :data:`AMBIGUOUS_REL` l plus the thickness of another wall on its side of the
+    hinge: near the hinge of walls crossing at a small angle a point could be
+    either's), and the predicted plane normals.
     """
     R = X - c0
     t = R @ d0
@@ -508,13 +509,16 @@ def _assign_walls(
     dist = np.abs(np.einsum("pi,pi->p", Q, M[best]))
     ok = (np.take_along_axis(cosang, best[:, None], 1)[:, 0] >= np.cos(half)) & (dist <= plane_tol)
     if len(U) > 1:
-        # near the hinge of walls that cross at a small angle a point lies as close to the
-        # neighbouring wall's plane as noise and thickness blur: it can belong to either,
-        # and such points, the nearest to the hinge, would pin the wall's offset there
-        D = np.abs(Q @ M.T)
-        D[np.arange(len(best)), best] = np.inf
-        D[cosang <= 0] = np.inf  # the walls on the other side of the hinge are far
-        ok &= D.min(axis=1) > AMBIGUOUS_REL * win.length + 2 * win.half_thickness
+        # near the hinge of walls that cross at a small angle a wall lies rho sin(angle)
+        # from its neighbour, within what noise and thickness blur: a point there can
+        # belong to either, and such points, the nearest to the hinge, would pin the
+        # wall's offset. The cut is by radius, not by the point's own distance from the
+        # neighbour (that would drop the noise towards it and push the walls apart)
+        G = U @ U.T
+        sin_gap = np.sqrt(np.clip(1.0 - G**2, 0.0, 1.0))
+        sin_gap[(G <= 0) | np.eye(len(U), dtype=bool)] = 1.0  # walls on the other side: far
+        r_min = (AMBIGUOUS_REL * win.length + 2 * win.half_thickness) / sin_gap.min(axis=1)
+        ok &= rho > r_min[best]
     return X, best, ok, M
 
 

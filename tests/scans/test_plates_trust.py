@@ -218,7 +218,7 @@ def test_points_near_the_hinge_of_walls_at_a_small_angle_do_not_pin_a_wall():
     # neighbouring wall's plane as the noise blurs; assigned to the wrong wall, such points
     # (the nearest to the hinge, the strongest lever on the offset there) pulled the
     # walls towards each other: errors 2.6 times the predicted sigma. Left out of both
-    # walls, the sigma covers the error within the 1.3-1.4 left by the guess being off.
+    # walls (by radius), the error halves and the sigma covers it.
     d = np.array([[0.0, 0.0, 1.0]])
     err, pred = [], []
     for seed in range(20):
@@ -227,5 +227,5 @@ def test_points_near_the_hinge_of_walls_at_a_small_angle_do_not_pin_a_wall():
         err.append(float(np.linalg.norm(node.position[:2])))
         pred.append(float(np.hypot(s[0], s[1])))
     e, p = np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.square(pred)))
-    assert e / p < 1.7, (e / L, p / L)  # 2.6 before
-    assert e < 0.0063 * L, e / L  # 0.0070 l before
+    assert e / p < 1.3, (e / L, p / L)  # 2.6 before
+    assert e < 0.005 * L, e / L  # 0.0070 l before
