@@ -538,6 +538,12 @@ class _Window:
         return float(np.hypot(self.r_out, max(abs(self.t_lo), self.t_hi)))
 
 
+#: Where a wall comes within this distance (relative to l, plus the plate thickness) of
+#: another wall on its side of the hinge, its points are ambiguous and left out
+#: (:func:`_assign_walls`: up to 0.058 l from the hinge at a 10° crossing, t = 0).
+AMBIGUOUS_REL = 0.01
+
+
 class _Wall(NamedTuple):
     """One wall's fit at a node: its tangent plane at the hinge and its points."""
 
@@ -569,7 +575,10 @@ def _assign_walls(
 
     ``U`` holds the unit directions of the walls around the hinge. Returns the
     window's points, the wall of each, whether it is close enough to that wall's
-    predicted plane, and the predicted plane normals.
+    predicted plane (and farther from the hinge than where the wall comes within
+    :data:`AMBIGUOUS_REL` l plus the thickness of another wall on its side of the
+    hinge: near the hinge of walls crossing at a small angle a point could be
+    either's), and the predicted plane normals.
     """
     R = X - c0
     t = R @ d0
@@ -588,6 +597,17 @@ def _assign_walls(
     )  # predicted wall-plane normals, d0 x U (np.cross is slow on small arrays)  # fmt: skip
     dist = np.abs(np.einsum("pi,pi->p", Q, M[best]))
     ok = (np.take_along_axis(cosang, best[:, None], 1)[:, 0] >= np.cos(half)) & (dist <= plane_tol)
+    if len(U) > 1:
+        # near the hinge of walls that cross at a small angle a wall lies rho sin(angle)
+        # from its neighbour, within what noise and thickness blur: a point there can
+        # belong to either, and such points, the nearest to the hinge, would pin the
+        # wall's offset. The cut is by radius, not by the point's own distance from the
+        # neighbour (that would drop the noise towards it and push the walls apart)
+        G = U @ U.T
+        sin_gap = np.sqrt(np.clip(1.0 - G**2, 0.0, 1.0))
+        sin_gap[(G <= 0) | np.eye(len(U), dtype=bool)] = 1.0  # walls on the other side: far
+        r_min = (AMBIGUOUS_REL * win.length + 2 * win.half_thickness) / sin_gap.min(axis=1)
+        ok &= rho > r_min[best]
     return X, best, ok, M
 
 
@@ -633,12 +653,16 @@ def _hinge_line(
     """The hinge direction and a point on it from the wall planes; None if nearly parallel.
 
     The direction is the eigenvector of ``Σ w_k m_k m_kᵀ`` with the smallest
-    eigenvalue; the point the least-squares intersection of the planes, anchored
-    at the middle of the seen band (top: near the top edge). The third value is
-    the point's covariance across the hinge (3, 3), mm²: the offsets' variances
-    propagated through the intersection, ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹``
-    projected off the hinge. Walls that cross at a small angle leave ``M``
-    nearly singular along them, so the point is uncertain there.
+    eigenvalue (w_k the walls' shares of the points); the point the least-squares
+    intersection of the planes weighted by the inverse variances of their offsets
+    (a wall seen on one face, off by ± t/2 with variance (t/2)², counts as
+    little as it is known), anchored at the middle of the seen band (top: near
+    the top edge). The third value is the point's covariance across the hinge
+    (3, 3), mm²: the offsets' variances propagated through the intersection,
+    ``M⁻¹ (Σ w_k² var_k m_k m_kᵀ) M⁻¹`` with ``M = Σ w_k m_k m_kᵀ`` (these w_k
+    ∝ 1 / var_k) projected off the hinge, times :func:`misfit_factor`. Walls that
+    cross at a small angle leave ``M`` nearly singular along them, so the point is
+    uncertain there.
     """
     Nk = np.array([f.normal for f in fits])
     w = np.array([len(f.points) for f in fits], dtype=np.float64)
@@ -650,11 +674,16 @@ def _hinge_line(
     d = vecs[:, 0] * np.sign(vecs[:, 0] @ d0 or 1.0)
     mu = 1e-3
     offsets = np.array([f.offset for f in fits])
+    var = np.minimum([f.var for f in fits], win.length**2)
+    # the point by inverse-variance weights: a wall seen on one face only (offset off
+    # by ± t/2) must not pull the node off the walls that fix it to 0.0003 l
+    w = 1.0 / np.maximum(var, (1e-6 * win.length) ** 2)
+    w = w / w.sum()
+    A = (Nk * w[:, None]).T @ Nk
     b = (Nk * (w * offsets)[:, None]).sum(axis=0)
     c_ref = c0 + win.t_mid * d0
     Mreg = A + mu * np.outer(d, d)
     x0 = np.linalg.solve(Mreg, b + mu * d * (d @ c_ref))
-    var = np.minimum([f.var for f in fits], win.length**2)
     S = (Nk * (w**2 * var)[:, None]).T @ Nk
     Minv = np.linalg.inv(Mreg)
     Pd = np.eye(3) - np.outer(d, d)

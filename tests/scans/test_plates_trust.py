@@ -153,3 +153,81 @@ def test_plates_node_errors_across_the_hinge_fall_with_the_thickness(plates_runs
         across = np.linalg.norm(e - eh[:, None] * f.directions, axis=1)[f.certain]
         rms[key] = float(np.sqrt(np.mean(across**2))) / L
     assert rms["with"] < 0.7 * rms["without"]
+
+
+def _plate_node(rng, one_face=(0,)):
+    """Four plate walls (thickness 2 HALF) crossing at 60 degrees, both faces seen except on
+    the walls ``one_face`` (only the face at +HALF): the true node is the origin."""
+    a = math.radians(60.0)
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
+                     [-math.cos(a), -math.sin(a), 0]], dtype=float)  # fmt: skip
+    z = np.array([0.0, 0.0, 1.0])
+    pts = []
+    for k, U in enumerate(dirs):
+        u = rng.uniform(0.03 * L, 0.3 * L, 250)
+        t = rng.uniform(-DELTA, DELTA, 250)
+        face = np.ones(250) if k in one_face else np.where(rng.random(250) < 0.5, 1.0, -1.0)
+        P = u[:, None] * U + t[:, None] * z + (HALF * face)[:, None] * np.cross(z, U)
+        pts.append(P + SIGMA * rng.standard_normal(P.shape))
+    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True, thickness=2 * HALF)
+    node = _fit_node(np.concatenate(pts), np.zeros(3), z, (L * dirs, np.tile(z, (4, 1))),
+                     0.03 * L, win)  # fmt: skip
+    assert not isinstance(node, str), node
+    return node
+
+
+def test_a_wall_seen_on_one_face_does_not_pull_the_node_nor_inflate_its_sigma():
+    # a wall seen on one face lies half a thickness to an unknown side of its mid-surface
+    # (variance HALF²); the three walls seen on both faces fix the node to the noise. With
+    # the walls weighted by their points, that wall pulled the node about HALF / 4 off and
+    # the other walls' disagreement with it raised the misfit factor (the node flagged
+    # uncertain, sigma up to 30 times its error): the plates simulator's good nodes.
+    d = np.array([[0.0, 0.0, 1.0]])
+    err, pred = [], []
+    for seed in range(20):
+        node = _plate_node(np.random.default_rng(seed))
+        s = node_sigmas(node.covariance[None], d)[0]
+        err.append(float(np.linalg.norm(node.position[:2])))
+        pred.append(float(np.hypot(s[0], s[1])))
+    e, p = np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.square(pred)))
+    # the noise of walls of 250 points (sigma 0.0025 l) leaves about 0.0007 l; before: 0.0028 l
+    assert e < 0.0012 * L, e / L
+    assert 0.6 < e / p < 1.5, (e / L, p / L)
+    assert max(pred) < 0.002 * L  # far from the 0.01 l threshold
+
+
+def _small_crossing_node(rng, guess_off):
+    """Two strips crossing at 10 degrees (four walls, points down to the hinge), the node
+    at the origin, guessed ``guess_off * L`` off along the walls' bisector."""
+    a = math.radians(10.0)
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
+                     [-math.cos(a), -math.sin(a), 0]])  # fmt: skip
+    z = np.array([0.0, 0.0, 1.0])
+    pts = []
+    for U in dirs:
+        u = rng.uniform(0.0, 0.32 * L, 250)
+        t = rng.uniform(-DELTA, DELTA, 250)
+        pts.append(u[:, None] * U + t[:, None] * z + SIGMA * rng.standard_normal((250, 3)))
+    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True)
+    c0 = guess_off * L * np.array([math.cos(a / 2), math.sin(a / 2), 0.0])
+    node = _fit_node(np.concatenate(pts), c0, z, (L * dirs, np.tile(z, (4, 1))), 0.03 * L, win)
+    assert not isinstance(node, str), node
+    return node
+
+
+def test_points_near_the_hinge_of_walls_at_a_small_angle_do_not_pin_a_wall():
+    # near the hinge of walls crossing at 10 degrees a point is as close to the
+    # neighbouring wall's plane as the noise blurs; assigned to the wrong wall, such points
+    # (the nearest to the hinge, the strongest lever on the offset there) pulled the
+    # walls towards each other: errors 2.6 times the predicted sigma. Left out of both
+    # walls (by radius), the error halves and the sigma covers it.
+    d = np.array([[0.0, 0.0, 1.0]])
+    err, pred = [], []
+    for seed in range(20):
+        node = _small_crossing_node(np.random.default_rng(seed), 0.03)
+        s = node_sigmas(node.covariance[None], d)[0]
+        err.append(float(np.linalg.norm(node.position[:2])))
+        pred.append(float(np.hypot(s[0], s[1])))
+    e, p = np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.square(pred)))
+    assert e / p < 1.3, (e / L, p / L)  # 2.6 before
+    assert e < 0.005 * L, e / L  # 0.0070 l before
