@@ -130,8 +130,7 @@ def test_each_point_goes_to_its_nearest_wall_first_of_equals():
     from scans.heights import _nearest_wall
 
     rng = np.random.default_rng(4)
-    ei = np.sort(rng.integers(0, 50, 20_000))
-    pi = rng.integers(0, 3_000, 20_000)
+    pi = rng.integers(0, 3_000, 20_000)  # the pairs' points, in wall order
     dist = rng.integers(0, 5, 20_000).astype(np.float64)  # ties
     ref = np.lexsort((dist, pi))
     first = np.ones(len(ref), dtype=bool)
