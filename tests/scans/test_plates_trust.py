@@ -68,22 +68,24 @@ def test_misfit_factor_is_the_chi_squared_per_degree_of_freedom():
     assert misfit_factor(0.1 * r, var) == 1.0  # never below 1
 
 
-def _node(rng, shift=0.0):
-    """Four walls of two strips crossing at 60 degrees; wall 0's points offset by ``shift``."""
+def _node(rng, shift=0.0, half=0.0, one_face=()):
+    """Four walls of two strips crossing at 60 degrees (the true node is the origin): wall
+    0's points offset by ``shift``; plates of thickness ``2 half`` seen on both faces, but
+    the walls ``one_face`` only on the face at ``+half``."""
     a = math.radians(60.0)
     dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
                      [-math.cos(a), -math.sin(a), 0]], dtype=float)  # fmt: skip
+    z = np.array([0.0, 0.0, 1.0])
     pts = []
     for k, U in enumerate(dirs):
         u = rng.uniform(0.03 * L, 0.3 * L, 250)
         t = rng.uniform(-DELTA, DELTA, 250)
-        m = np.cross([0.0, 0.0, 1.0], U)
-        P = u[:, None] * U + t[:, None] * np.array([0.0, 0.0, 1.0])
-        P = P + (shift if k == 0 else 0.0) * m
+        face = np.ones(250) if k in one_face else np.where(rng.random(250) < 0.5, 1.0, -1.0)
+        off = half * face + (shift if k == 0 else 0.0)
+        P = u[:, None] * U + t[:, None] * z + off[:, None] * np.cross(z, U)
         pts.append(P + SIGMA * rng.standard_normal(P.shape))
-    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True)
-    d = np.array([0.0, 0.0, 1.0])
-    node = _fit_node(np.concatenate(pts), np.zeros(3), d, (L * dirs, np.tile(d, (4, 1))),
+    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True, thickness=2 * half)
+    node = _fit_node(np.concatenate(pts), np.zeros(3), z, (L * dirs, np.tile(z, (4, 1))),
                      0.03 * L, win)  # fmt: skip
     assert not isinstance(node, str), node
     return node
@@ -156,24 +158,8 @@ def test_plates_node_errors_across_the_hinge_fall_with_the_thickness(plates_runs
 
 
 def _plate_node(rng, one_face=(0,)):
-    """Four plate walls (thickness 2 HALF) crossing at 60 degrees, both faces seen except on
-    the walls ``one_face`` (only the face at +HALF): the true node is the origin."""
-    a = math.radians(60.0)
-    dirs = np.array([[1, 0, 0], [-1, 0, 0], [math.cos(a), math.sin(a), 0],
-                     [-math.cos(a), -math.sin(a), 0]], dtype=float)  # fmt: skip
-    z = np.array([0.0, 0.0, 1.0])
-    pts = []
-    for k, U in enumerate(dirs):
-        u = rng.uniform(0.03 * L, 0.3 * L, 250)
-        t = rng.uniform(-DELTA, DELTA, 250)
-        face = np.ones(250) if k in one_face else np.where(rng.random(250) < 0.5, 1.0, -1.0)
-        P = u[:, None] * U + t[:, None] * z + (HALF * face)[:, None] * np.cross(z, U)
-        pts.append(P + SIGMA * rng.standard_normal(P.shape))
-    win = _Window.make(DELTA, L, "walls", 0.3, 15, 8.0, True, thickness=2 * HALF)
-    node = _fit_node(np.concatenate(pts), np.zeros(3), z, (L * dirs, np.tile(z, (4, 1))),
-                     0.03 * L, win)  # fmt: skip
-    assert not isinstance(node, str), node
-    return node
+    """:func:`_node` of plates of thickness ``2 HALF``, the walls ``one_face`` seen on one face."""
+    return _node(rng, half=HALF, one_face=one_face)
 
 
 def test_a_wall_seen_on_one_face_does_not_pull_the_node_nor_inflate_its_sigma():
