@@ -268,13 +268,15 @@ def spread_sections(
     sph_rel: FloatArray,
     *,
     seed: int = 0,
+    height_cov: Any = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """``edge_length`` and the noise keys of ``sphericity`` (:mod:`scans.uncertainty`).
 
     ``std_rel`` is the noise-corrected spread when node covariances ``cov`` are
     given (``std_rel_raw`` the raw one, ``noise_rel`` the propagated noise,
     ``std_rel_ci95`` a bootstrap interval over nodes); without them ``std_rel``
-    is the raw spread and the other keys are null.
+    is the raw spread and the other keys are null. ``height_cov`` (sparse (n, n), along
+    the hinges ``dirs``) adds the correlations of the joint height fit to the noise.
     """
     from .uncertainty import edge_noise_variance, noise_corrected, star_noise_variance
 
@@ -289,10 +291,12 @@ def spread_sections(
         sph = {"std_rel_raw": float(np.std(sph_rel)), "std_rel_ci95": None, "noise_rel": None}
         return el, sph
     n = design.n_vertices
-    ev = edge_noise_variance(built, cov, E)
+    ev = edge_noise_variance(built, cov, E, dirs, height_cov)
     ec = noise_corrected(L, ev, E, n, lbar, seed=seed)
     el.update(ec.to_dict())
-    sv = star_noise_variance(built, cov, design.stars, stars, dirs[stars])
+    sv = star_noise_variance(
+        built, cov, design.stars, stars, dirs[stars], dirs=dirs, hcov=height_cov
+    )
     sc = noise_corrected(sph_rel * lbar, sv, stars[:, None], n, lbar, seed=seed + 1)
     sph = sc.to_dict()
     return el, sph
@@ -352,7 +356,7 @@ def measure(
         raise MeshError(_nothing(counts, problem, str(exc))) from None
     edge_section, sph_noise = spread_sections(
         mesh, np.nan_to_num(built), np.nan_to_num(dirs), fit.covariance, ef, stars, sph_rel,
-        seed=seed,
+        seed=seed, height_cov=fit.height_cov,
     )  # fmt: skip
     sph_summary = {**sph_summary, **sph_noise}
     if sph_noise.get("noise_rel") is not None:

@@ -294,27 +294,41 @@ def _newton_system(
     return np.asarray(g, dtype=np.float64), H
 
 
-def inverse_diagonal(H: Any, block: int = 512, dense: int = 2000) -> FloatArray:
-    """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n).
+def inverse_entries(
+    H: Any, rows: IntArray, cols: IntArray, block: int = 512, dense: int = 2000
+) -> FloatArray:
+    """The entries ``(rows[k], cols[k])`` of ``H⁻¹`` for a sparse symmetric positive
+    definite ``H`` (n, n).
 
-    A dense inverse up to ``dense`` unknowns; above, one sparse LU factorisation
-    and solves for blocks of unit vectors (memory ``n * block``).
+    A dense inverse up to ``dense`` unknowns; above, one sparse LU factorisation and
+    solves for blocks of unit vectors of the columns asked for (memory ``n * block``).
     """
     from scipy.sparse.linalg import splu
 
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
     n = H.shape[0]
     if n <= dense:
         # faster than SuperLU's many-right-hand-side solves at this size
-        return np.asarray(np.diag(np.linalg.inv(H.toarray())), dtype=np.float64)
+        return np.asarray(np.linalg.inv(H.toarray())[rows, cols], dtype=np.float64)
     lu = splu(H.tocsc())
-    out = np.empty(n)
-    for start in range(0, n, block):
-        stop = min(n, start + block)
-        rhs = np.zeros((n, stop - start))
-        rhs[np.arange(start, stop), np.arange(stop - start)] = 1.0
+    out = np.empty(len(rows))
+    need = np.unique(cols)
+    for start in range(0, len(need), block):
+        cs = need[start : start + block]
+        rhs = np.zeros((n, len(cs)))
+        rhs[cs, np.arange(len(cs))] = 1.0
         sol = lu.solve(rhs)
-        out[start:stop] = sol[np.arange(start, stop), np.arange(stop - start)]
+        k = np.flatnonzero(np.isin(cols, cs))
+        out[k] = sol[rows[k], np.searchsorted(cs, cols[k])]
     return out
+
+
+def inverse_diagonal(H: Any, block: int = 512, dense: int = 2000) -> FloatArray:
+    """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n)
+    (:func:`inverse_entries`)."""
+    i = np.arange(H.shape[0])
+    return inverse_entries(H, i, i, block=block, dense=dense)
 
 
 def solve_heights(
@@ -329,7 +343,8 @@ def solve_heights(
     xtol: float = 1e-6,
     variance: bool = True,
     threads: int = THREADS,
-) -> tuple[FloatArray, FloatArray]:
+    pairs: IntArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Maximum-likelihood height changes of the ``free`` nodes from the wall bands.
 
     Newton's method with a backtracking line search on the sum over points of
@@ -344,6 +359,10 @@ def solve_heights(
     var : (n,) float64 each height's variance, mm²: the diagonal of the inverse
         Hessian (observed information) at the optimum (NaN for fixed nodes; all NaN
         without ``variance``).
+    pair_cov : (p,) float64 the covariances of the heights of the node ``pairs``
+        ((p, 2) int64), mm²: those entries of the inverse Hessian (the joint fit
+        couples a wall's two ends; NaN where a node is fixed; empty without ``pairs``,
+        NaN without ``variance``).
     """
     ia, ib = a[bands.wall], b[bands.wall]
     span = 3.0 * delta
@@ -364,7 +383,7 @@ def solve_heights(
         return float(f.sum()), d1, d2
 
     with pool:
-        return _newton(evaluate, bands, a, b, free, x, iters, xtol, variance)
+        return _newton(evaluate, bands, a, b, free, x, iters, xtol, variance, pairs)
 
 
 def _newton(
@@ -377,7 +396,8 @@ def _newton(
     iters: int,
     xtol: float,
     variance: bool,
-) -> tuple[FloatArray, FloatArray]:
+    pairs: IntArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Newton's method with backtracking on ``evaluate`` (see :func:`solve_heights`)."""
     from scipy.sparse.linalg import spsolve
 
@@ -400,11 +420,15 @@ def _newton(
         cur, d1, d2 = new, nd1, nd2
         if lam * float(np.max(np.abs(step), initial=0.0)) < xtol or improved < 1e-12 * abs(cur):
             break
+    pq = np.zeros((0, 2), dtype=np.int64) if pairs is None else np.asarray(pairs, np.int64)
     if not variance:
-        return x, np.full(n, np.nan)
+        return x, np.full(n, np.nan), np.full(len(pq), np.nan)
     _, H = _newton_system(bands, a, b, free, d1, d2)
-    var = np.where(free, inverse_diagonal(H), np.nan)
-    return x, var
+    i = np.arange(n)
+    both = free[pq[:, 0]] & free[pq[:, 1]]
+    ent = inverse_entries(H, np.concatenate([i, pq[:, 0]]), np.concatenate([i, pq[:, 1]]))
+    var = np.where(free, ent[:n], np.nan)
+    return x, var, np.where(both, ent[n:], np.nan)
 
 
 def refine_heights(
@@ -423,7 +447,8 @@ def refine_heights(
     min_walls: int = 2,
     max_missing: int = 0,
     threads: int = THREADS,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+    pairs: IntArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Joint maximum-likelihood node heights from the whole length of every wall (§2.1).
 
     Between found nodes v and w the wall is the ruled strip
@@ -459,6 +484,8 @@ def refine_heights(
     dh : (n,) float64 height change along the hinge, mm (0 where not refined).
     var : (n,) float64 variance of each refined height, mm² (:func:`solve_heights`;
         NaN where not refined).
+    pair_cov : (p,) float64 covariance of the heights of each of the node ``pairs``
+        ((p, 2) int64), mm² (:func:`solve_heights`; NaN unless both are refined).
     """
     from scipy.spatial import cKDTree
 
@@ -472,8 +499,10 @@ def refine_heights(
     out = np.asarray(positions, dtype=np.float64).copy()
     dh = np.zeros(n)
     var = np.full(n, np.nan)
+    pq = np.zeros((0, 2), dtype=np.int64) if pairs is None else np.asarray(pairs, np.int64)
+    pair_cov = np.full(len(pq), np.nan)
     if not free.any():
-        return out, dh, var
+        return out, dh, var, pair_cov
     if tree is None:
         tree = cKDTree(points)
     a, b = Eu[:, 0], Eu[:, 1]
@@ -494,8 +523,10 @@ def refine_heights(
             threads=threads, candidates=cand,
         )  # fmt: skip
         last = r == rounds - 1
-        x, var = solve_heights(bands, a, b, free, delta=delta, variance=last, threads=threads)
+        x, var, pair_cov = solve_heights(
+            bands, a, b, free, delta=delta, variance=last, threads=threads, pairs=pq
+        )
         out[free] += x[free, None] * directions[free]
         dh += x
         moved = max(moved, float(np.max(np.abs(dh), initial=0.0)))
-    return out, dh, var
+    return out, dh, var, pair_cov

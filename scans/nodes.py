@@ -72,6 +72,11 @@ class NodeFit:
         the hinge. ``confidence`` is derived from it (:func:`scans.uncertainty.confidence`).
     uncertain : (n,) bool, found nodes whose uncertainty exceeds the threshold: reported,
         but left out of the statistics (None: no node is uncertain).
+    height_cov : (n, n) sparse symmetric matrix, mm²: covariances between the heights
+        (along their hinges) of nodes of a common star, from the joint height fit, which
+        couples a wall's two ends (:func:`scans.heights.refine_heights`); None when the
+        node errors are taken as independent. Its diagonal is not used (``covariance``
+        holds the variances).
     """
 
     positions: FloatArray
@@ -85,6 +90,7 @@ class NodeFit:
     reason: list[str]
     covariance: FloatArray | None = None
     uncertain: NDArray[np.bool_] | None = None
+    height_cov: Any = None
 
     @property
     def certain(self) -> NDArray[np.bool_]:

@@ -349,19 +349,53 @@ def _fit_nodes(
     assert fit.covariance is not None
     cov = np.where(found[:, None, None], fit.covariance, np.nan)
     uncertain = found & is_uncertain(max_sigma(cov), l, max_sigma_rel)
+    hcov = None
     if joint:
         # heights from the whole walls between certain nodes, jointly
-        refined, _, var = refine_heights(
+        pairs = star_pairs(mesh)
+        refined, _, var, pc = refine_heights(
             mesh, P_all, fit.positions, fit.directions, found & ~uncertain,
-            delta=delta, length=l, tree=tree,
+            delta=delta, length=l, tree=tree, pairs=pairs,
         )  # fmt: skip
         fit = replace(fit, positions=np.where(found[:, None], refined, fit.positions))
         cov = _with_height_variance(cov, fit.directions, var)
+        hcov = _height_correlations(cov, fit.directions, var, pairs, pc)
     sig = max_sigma(cov)
     uncertain = found & is_uncertain(sig, l, max_sigma_rel)
     conf = np.where(found, confidence(sig, l, max_sigma_rel), 0.0)
-    fit = replace(fit, confidence=conf, covariance=cov, uncertain=uncertain)
+    fit = replace(fit, confidence=conf, covariance=cov, uncertain=uncertain, height_cov=hcov)
     return fit, found, reasons
+
+
+def star_pairs(mesh: CMesh) -> IntArray:
+    """(p, 2) int64 every pair ``i < j`` of nodes of a common star (a node and its
+    neighbours): the pairs whose errors a star's diameter and an edge's length combine."""
+    nb = mesh.stars
+    members = np.concatenate([np.arange(mesh.n_vertices)[:, None], nb], axis=1)
+    s = members.shape[1]
+    i, j = np.triu_indices(s, 1)
+    P = np.stack([members[:, i].ravel(), members[:, j].ravel()], axis=1)
+    P = P[(P >= 0).all(axis=1)]
+    return np.unique(np.sort(P, axis=1), axis=0).astype(np.int64)
+
+
+def _height_correlations(
+    cov: FloatArray, d: FloatArray, var: FloatArray, pairs: IntArray, pc: FloatArray
+) -> Any:
+    """The joint fit's height covariances of ``pairs`` as a sparse symmetric (n, n) matrix,
+    scaled to the heights' final variances (``cov`` along ``d``; the joint fit's
+    correlation coefficient kept, :func:`_with_height_variance`)."""
+    import scipy.sparse as sp
+
+    n = len(cov)
+    ok = np.isfinite(pc)
+    i, j = pairs[ok, 0], pairs[ok, 1]
+    ch = np.einsum("ki,kij,kj->k", d, np.nan_to_num(cov), d)
+    rho = pc[ok] / np.sqrt(var[i] * var[j])
+    c = np.clip(rho, -1.0, 1.0) * np.sqrt(ch[i] * ch[j])
+    return sp.csr_matrix(
+        (np.concatenate([c, c]), (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n)
+    )
 
 
 def recover(
@@ -427,6 +461,7 @@ def recover(
         reasons,
         cov,
         found & fit.uncertain,
+        fit.height_cov,
     )
     points = _apply(Tp, _apply(T, loaded.kept))
     heights = "joint" if joint else "local"

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,16 +98,34 @@ def confidence(
     return np.where(np.isfinite(s), 1.0 / (1.0 + s**2), 0.0)
 
 
-def edge_noise_variance(positions: FloatArray, cov: FloatArray, E: IntArray) -> FloatArray:
+def _pair_cov(hcov: Any, a: IntArray, b: IntArray) -> FloatArray:
+    """Entries ``hcov[a, b]`` of a sparse height covariance (0 where absent)."""
+    return np.asarray(hcov[a, b], dtype=np.float64).ravel()
+
+
+def edge_noise_variance(
+    positions: FloatArray,
+    cov: FloatArray,
+    E: IntArray,
+    dirs: FloatArray | None = None,
+    hcov: Any = None,
+) -> FloatArray:
     """(m,) float64 variance of each edge length from its end nodes' covariances, mm².
 
-    ``eᵀ (C_v + C_w) e`` with e the unit edge direction (the two ends' errors
-    independent; the length changes by the end displacements projected on e).
+    ``eᵀ (C_v + C_w) e`` with e the unit edge direction (the length changes by the
+    end displacements projected on e); with the heights' covariances ``hcov`` (sparse
+    (n, n), along the hinge directions ``dirs``: the joint height fit couples a wall's
+    two ends) minus ``2 c_vw (e·d_v)(e·d_w)``.
     """
     e = positions[E[:, 1]] - positions[E[:, 0]]
     e = e / np.linalg.norm(e, axis=1, keepdims=True)
     Cs = cov[E[:, 0]] + cov[E[:, 1]]
-    return np.asarray(np.einsum("ki,kij,kj->k", e, Cs, e), dtype=np.float64)
+    var = np.einsum("ki,kij,kj->k", e, Cs, e)
+    if hcov is not None and dirs is not None:
+        ev = np.einsum("ki,ki->k", e, dirs[E[:, 0]])
+        ew = np.einsum("ki,ki->k", e, dirs[E[:, 1]])
+        var = var - 2.0 * _pair_cov(hcov, E[:, 0], E[:, 1]) * ev * ew
+    return np.asarray(var, dtype=np.float64)
 
 
 def star_noise_variance(
@@ -117,12 +136,16 @@ def star_noise_variance(
     orient: FloatArray,
     *,
     step: float = 1e-4,
+    dirs: FloatArray | None = None,
+    hcov: Any = None,
 ) -> FloatArray:
     """(k,) float64 variance of the star diameters of ``verts``, mm² (``sphericity``).
 
     Linearised: ``Σ_p g_pᵀ C_p g_p`` over the star's nodes p (the centre and its
-    neighbours, errors independent), ``g_p`` the gradient of the diameter by
-    p's position, from central differences of ``step`` times the star's size.
+    neighbours), ``g_p`` the gradient of the diameter by p's position, from central
+    differences of ``step`` times the star's size; with the heights' covariances
+    ``hcov`` (sparse (n, n), along the hinge directions ``dirs``) plus
+    ``Σ_{p≠q} (g_p·d_p)(g_q·d_q) c_pq`` (the joint height fit correlates the nodes).
     Each star gets its own copy of its nodes, so all stars are differentiated
     at once (``2 * 3 * (valence + 1)`` evaluations).
     """
@@ -140,6 +163,7 @@ def star_noise_variance(
     size = np.nanmax(np.linalg.norm(X - X[:, :1], axis=2), axis=1)
     h = step * np.maximum(size, 1e-12)
     var = np.zeros(k)
+    Gd = np.zeros((k, s + 1))  # the gradients along each node's hinge
     for p in range(s + 1):
         for c in range(3):
             grads = np.zeros(k)
@@ -153,6 +177,14 @@ def star_noise_variance(
                 G = np.zeros((k, 3))
             G[:, c] = g_pc
         var += np.where(valid[:, p], np.einsum("ki,kij,kj->k", G, C[:, p], G), 0.0)
+        if dirs is not None:
+            Gd[:, p] = np.where(valid[:, p], np.einsum("ki,ki->k", G, dirs[idx[:, p]]), 0.0)
+    if hcov is not None and dirs is not None:
+        for p in range(s + 1):
+            for q in range(p + 1, s + 1):
+                both = valid[:, p] & valid[:, q]
+                cpq = np.where(both, _pair_cov(hcov, idx[:, p], idx[:, q]), 0.0)
+                var += 2.0 * Gd[:, p] * Gd[:, q] * cpq
     return var
 
 

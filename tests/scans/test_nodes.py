@@ -46,7 +46,9 @@ def test_perturbed_heights_are_recovered_from_whole_walls(sim):
     _, N = _heights(sim, V)
     start = V + 0.003 * L * rng.standard_normal(len(V))[:, None] * N
     found = np.ones(len(V), dtype=bool)
-    out, dh, _ = refine_heights(m, sim.points, start, N, found, delta=strip_width(m) / 2, length=L)
+    out, dh, _, _ = refine_heights(
+        m, sim.points, start, N, found, delta=strip_width(m) / 2, length=L
+    )
     h0, _ = _heights(sim, start)
     h1, _ = _heights(sim, out)
     rms0 = float(np.sqrt(np.mean(h0**2))) / L
@@ -73,7 +75,7 @@ def test_missing_nodes_stay_missing_and_poorly_connected_nodes_keep_their_height
     found[missing] = False
     pos = V.copy()
     pos[missing] = np.nan
-    out, dh, _ = refine_heights(m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L)
+    out, dh, _, _ = refine_heights(m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L)
     assert np.isnan(out[missing]).all() and (dh[missing] == 0).all()
     # a node with a wall towards a missing node is not refined (that wall has no model)
     fixed = [w for w in range(len(V)) if found[w] and nb[w] & set(missing)]
@@ -91,7 +93,7 @@ def test_a_hole_at_a_node_does_not_pull_its_height(sim):
     P = P[np.linalg.norm(P - V[v], axis=1) > 0.25 * L]
     found = np.ones(len(V), dtype=bool)
     start = V + 0.002 * L * N
-    out, _, _ = refine_heights(m, P, start, N, found, delta=strip_width(m) / 2, length=L)
+    out, _, _, _ = refine_heights(m, P, start, N, found, delta=strip_width(m) / 2, length=L)
     h, _ = _heights(sim, out)
     # the far parts of its walls still see the band: no pull, and a plausible height
     assert abs(h[v]) / L < 0.004, h[v] / L
@@ -116,7 +118,7 @@ def test_threads_give_the_same_heights_bit_for_bit(sim, monkeypatch):
         bands = heights.wall_bands(
             sim.points, tree, V[a], V[b], N[a], N[b], **kw, block=8, threads=threads
         )
-        x, var = heights.solve_heights(bands, a, b, free, delta=kw["delta"], threads=threads)
+        x, var, _ = heights.solve_heights(bands, a, b, free, delta=kw["delta"], threads=threads)
         runs.append((*(getattr(bands, f) for f in bands.__dataclass_fields__), x, var))
     assert len(runs[0][0]) > 20 * 4096  # many blocks of walls and of points
     for u, w in zip(*runs, strict=True):
