@@ -137,6 +137,14 @@ def _nearest_wall(pi: IntArray, dist: FloatArray) -> IntArray:
     return np.sort(order[hit[first]])
 
 
+def _in_blocks(fn: Any, n: int, block: int, threads: int) -> list[Any]:
+    """``fn((start, stop))`` for blocks of ``block`` walls of ``n``, on ``threads`` threads,
+    in block order (numpy releases the GIL; the same results for any thread count)."""
+    bounds = [(i, min(i + block, n)) for i in range(0, n, block)]
+    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
+        return list(pool.map(fn, bounds))
+
+
 def wall_reach(L: FloatArray, delta: float, plane_tol: float) -> FloatArray:
     """Radius about a wall's middle that holds every point :func:`wall_bands` can assign to it."""
     return np.asarray(np.hypot(0.5 * L, 1.5 * delta) + plane_tol, dtype=np.float64)
@@ -167,9 +175,7 @@ def wall_candidates(
         near = tree.query_ball_point(mid[span[0] : span[1]], reach[span[0] : span[1]])
         return [np.asarray(x, dtype=np.int64) for x in near]
 
-    bounds = [(i, min(i + block, len(L))) for i in range(0, len(L), block)]
-    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
-        return [c for part in pool.map(query, bounds) for c in part]
+    return [c for part in _in_blocks(query, len(L), block, threads) for c in part]
 
 
 def wall_bands(
@@ -217,7 +223,6 @@ def wall_bands(
     slack_z = plane_tol + 1.5 * delta * (0.5 * twist + 0.05)
     lean = np.maximum(np.abs(np.einsum("ij,ij->i", da, eh)), np.abs(np.einsum("ij,ij->i", db, eh)))
     slack_s = (1.5 * delta * (lean + 0.05) + plane_tol) / L
-    bounds = [(i, min(i + block, len(e))) for i in range(0, len(e), block)]
 
     def walls(span: tuple[int, int]) -> tuple[NDArray[Any], ...]:
         """The points of walls ``span`` that pass, with their wall coordinates."""
@@ -241,10 +246,7 @@ def wall_bands(
             return tuple(np.zeros(0, dtype=t) for t in (np.int64, np.int64) + (np.float64,) * 5)
         return tuple(np.concatenate(c) for c in zip(*parts, strict=True))
 
-    # blocks of walls in threads: numpy's array operations release the GIL, and the
-    # results come back in block order (the same arrays for any number of threads)
-    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(bounds)))) as pool:
-        parts = list(pool.map(walls, bounds))
+    parts = _in_blocks(walls, len(e), block, threads)
     pi, ei, s, tau, z, alpha, beta = (np.concatenate(c) for c in zip(*parts, strict=True))
     idx = _nearest_wall(pi, np.abs(z))
     ei, s, tau, z, alpha, beta = ei[idx], s[idx], tau[idx], z[idx], alpha[idx], beta[idx]
@@ -322,13 +324,6 @@ def inverse_entries(
         k = np.flatnonzero(np.isin(cols, cs))
         out[k] = sol[rows[k], np.searchsorted(cs, cols[k])]
     return out
-
-
-def inverse_diagonal(H: Any, block: int = 512, dense: int = 2000) -> FloatArray:
-    """The diagonal of ``H⁻¹`` for a sparse symmetric positive definite ``H`` (n, n)
-    (:func:`inverse_entries`)."""
-    i = np.arange(H.shape[0])
-    return inverse_entries(H, i, i, block=block, dense=dense)
 
 
 def solve_heights(
