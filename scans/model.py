@@ -29,6 +29,7 @@ from solver.errors import UnitError
 from solver.geometry import edge_lengths, estimate_normals, normalize
 
 from .errors import ScanError
+from .workers import open3d_threads, spare_threads
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -300,7 +301,8 @@ def signed_distances(
     out = np.empty(len(P))
     for a in range(0, len(P), 500_000):
         q = P[a : a + 500_000]
-        res = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
+        with open3d_threads(spare_threads()):  # each query alone: any thread count
+            res = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
         cp = res["points"].numpy().astype(np.float64)
         tid = res["primitive_ids"].numpy().astype(np.int64)
         tri = Vt[Tt[tid]]

@@ -248,22 +248,30 @@ def _face_em(
     s2_min: float,
     iters: int,
 ) -> tuple[FloatArray, float, float]:
-    """EM of the two-face mixture from ``x, p, s2``: the fit, s2 and p."""
+    """EM of the two-face mixture from ``x, p, s2``: the fit, s2 and p.
+
+    With residual ``r`` and ``u = 2γ - 1`` (+1 on the face at ``+half``, -1 on the
+    other), the E-step is ``u = tanh(r half / s2 + ½ log(p / (1 - p)))`` (the two
+    Gaussians' log-ratio is linear in r); the M-step ``p = (1 + mean u) / 2``,
+    ``s2 = mean r² + half² - 2 half mean(r u)`` (the mean of ``γ (r - half)² +
+    (1 - γ)(r + half)²``) and ``x = x_ls - half Ainv Aᵀ u`` with the plain fit
+    ``x_ls = Ainv Aᵀ z``: a handful of vector operations per step, the per-wall fits'
+    largest cost.
+    """
+    x_ls = Ainv @ (A.T @ z)
     r = z - A @ x
     for _ in range(iters):
-        dp, dm = r - half, r + half
-        lp = -0.5 * dp**2 / s2 + math.log(max(p, 1e-12))
-        lm = -0.5 * dm**2 / s2 + math.log(max(1 - p, 1e-12))
-        g = 1.0 / (1.0 + np.exp(np.clip(lm - lp, -50, 50)))
-        p_new = float(np.mean(g))
-        s2 = max(float(np.mean(g * dp**2 + (1 - g) * dm**2)), s2_min)
-        x_new = np.asarray(Ainv @ (A.T @ (z - half * (2 * g - 1))), dtype=np.float64)
+        bias = 0.5 * math.log(max(p, 1e-12) / max(1 - p, 1e-12))
+        u = np.tanh(r * (half / s2) + bias)
+        p_new = 0.5 * (1.0 + float(u.mean()))
+        s2 = max(float(r @ r - 2 * half * (r @ u)) / len(r) + half**2, s2_min)
+        x_new = x_ls - half * (Ainv @ (A.T @ u))
         moved = float(np.max(np.abs(x_new - x))) if len(x) else 0.0
         x, p = x_new, p_new
         r = z - A @ x
         if moved < 1e-4 * half:
             break
-    return x, s2, p
+    return np.asarray(x, dtype=np.float64), s2, p
 
 
 def face_offset_variance(A: FloatArray, r: FloatArray, half: float, s2: float, p: float) -> float:

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .mismatch import SUPPORT_MAX, SUPPORT_SPACINGS, Mismatch
+from .workers import open3d_threads, spare_threads
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -134,11 +135,13 @@ def _fpfh(pc: Any, voxel: float, indices: IntArray | None = None) -> Any:
     o3d: Any = open3d  # the bundled stubs are incomplete
 
     reg = o3d.pipelines.registration
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
-    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
-    if indices is None:
-        return reg.compute_fpfh_feature(pc, param)
-    return reg.compute_fpfh_feature(pc, param, [int(i) for i in indices])
+    # each point's normal and feature from its own neighbourhood: any thread count
+    with open3d_threads(spare_threads()):
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+        if indices is None:
+            return reg.compute_fpfh_feature(pc, param)
+        return reg.compute_fpfh_feature(pc, param, [int(i) for i in indices])
 
 
 def _nearest_rows(X: NDArray[np.float32], Y: NDArray[np.float32]) -> IntArray:

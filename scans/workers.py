@@ -25,6 +25,7 @@ import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,32 @@ def fork_allowed() -> bool:
     if "fork" not in multiprocessing.get_all_start_methods():
         return False
     return not multiprocessing.current_process().daemon
+
+
+def spare_threads() -> int:
+    """Threads for per-point work whose result does not depend on the thread count
+    (Open3D's normals, FPFH features and closest-point queries): :data:`PROCESSES`,
+    one in a daemonic process (a batch is parallel across analyses already)."""
+    return 1 if multiprocessing.current_process().daemon else PROCESSES
+
+
+@contextmanager
+def open3d_threads(n: int) -> Iterator[None]:
+    """Open3D's thread count set to ``n`` within the block, restored after it.
+
+    The analysis keeps Open3D on the caller's ``threads`` (one by default: RANSAC
+    draws depend on the thread count); the deterministic per-point parts it calls
+    (:func:`spare_threads`) run on ``n`` threads: the same arrays, bit for bit (tested).
+    """
+    import open3d
+
+    o3d: Any = open3d  # the bundled stubs are incomplete
+    before = int(o3d.utility.get_max_threads())
+    o3d.utility.set_max_threads(int(n))
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
 
 
 class ForkPool:

@@ -72,3 +72,33 @@ def test_node_fits_are_the_same_in_worker_processes(monkeypatch):
     for name in ("positions", "directions", "found", "confidence", "walls", "points",
                  "residual", "extent", "covariance"):  # fmt: skip
         assert np.array_equal(getattr(one, name), getattr(two, name), equal_nan=True), name
+
+
+def test_open3d_threads_give_the_same_features_and_distances_and_restore_the_count(monkeypatch):
+    """FPFH features, normals and closest-point distances do not depend on the thread
+    count the analysis lends them (scans.workers.spare_threads, open3d_threads)."""
+    import open3d as o3d
+
+    import scans.model
+    import scans.register
+    from scans.model import mesh_normals, signed_distances
+    from scans.register import _cloud, _fpfh
+
+    mesh = solver.demo_mesh(6, 5).to_units("mm")
+    sc = simulate(mesh, seed=3, points=20_000)
+    before = o3d.utility.get_max_threads()
+    out = []
+    for n in (1, 2):
+        monkeypatch.setattr(scans.model, "spare_threads", lambda n=n: n)
+        monkeypatch.setattr(scans.register, "spare_threads", lambda n=n: n)
+        with workers.open3d_threads(n):
+            assert o3d.utility.get_max_threads() == n
+        assert o3d.utility.get_max_threads() == before
+        pc = _cloud(sc.points)
+        f = _fpfh(pc, 2.0, np.arange(0, len(sc.points), 3))
+        d = signed_distances(mesh, mesh_normals(mesh), 5.0, "walls", sc.points)
+        assert o3d.utility.get_max_threads() == before
+        out.append((np.asarray(f.data).copy(), np.asarray(pc.normals).copy(), d))
+    for a, b in zip(out[0], out[1], strict=True):
+        assert np.array_equal(a, b)
+    assert np.isfinite(out[0][2]).all() and np.abs(out[0][2]).max() > 0
