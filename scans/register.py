@@ -43,8 +43,10 @@ IntArray = NDArray[np.int64]
 log = logging.getLogger(__name__)
 
 #: k-d tree queries run on this many threads (scipy's ``workers``; the result does not
-#: depend on it, unlike Open3D's multi-threaded RANSAC).
-WORKERS = 1
+#: depend on it, unlike Open3D's multi-threaded RANSAC); None: :func:`spare_threads` (two
+#: here, one in a daemonic batch worker; 40 x 30 / 2 M points: register 7.6 s against
+#: 8.2 s on one, idle machine)
+WORKERS: int | None = None
 #: An ICP level ends when a step moves the points by less than this times its Tukey
 #: width (the level's resolution: l at the shape level, 0.0033 l at the final one).
 ICP_STEP = 0.01
@@ -214,7 +216,7 @@ def evaluate(
 ) -> tuple[float, float, FloatArray]:
     """Fitness and inlier RMSE of scan points ``P`` mapped by ``T`` against ``tree``."""
     Q = P @ T[:3, :3].T + T[:3, 3]
-    d, _ = tree.query(Q, distance_upper_bound=tau, workers=WORKERS)
+    d, _ = tree.query(Q, distance_upper_bound=tau, workers=WORKERS or spare_threads())
     inl = np.isfinite(d)
     fit = float(inl.mean()) if len(d) else 0.0
     rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else math.inf
@@ -292,12 +294,13 @@ def _icp(P: FloatArray, tgt: _Target, T: FloatArray, dists: list[float], sigma: 
     40 x 30 model).
     """
     T = np.asarray(T, dtype=np.float64).copy()
+    workers = WORKERS or spare_threads()
     for d in dists:
         k = max(sigma, d / 3)
         last = (math.inf, math.inf)
         for _ in range(iters):
             Q = P @ T[:3, :3].T + T[:3, 3]
-            dist, j = tgt.tree.query(Q, distance_upper_bound=d, workers=WORKERS)
+            dist, j = tgt.tree.query(Q, distance_upper_bound=d, workers=workers)
             ok = np.isfinite(dist)
             if ok.sum() < 6:
                 break
