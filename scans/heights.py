@@ -426,6 +426,28 @@ def _newton(
     return x, var, np.where(both, ent[n:], np.nan)
 
 
+def _refined_walls(
+    E: IntArray, free: NDArray[np.bool_], min_walls: int
+) -> tuple[NDArray[np.bool_], IntArray]:
+    """The nodes to refine and the walls that refine them: only walls between two of them.
+
+    A wall from a refined node to a node kept at its local height would hold that
+    height as exact: its error (on a scan that sees little of the model, local heights
+    off by 5-10 of their sigmas) would move the refined node the other way, unseen by
+    the joint fit's variance (plates hex10 seed 6: a kept node 0.0165 l high moved its
+    refined neighbour 0.005 l down). So a node stays refined only while at least
+    ``min_walls`` of its walls end at refined nodes (repeated until no node drops).
+    """
+    n = len(free)
+    free = free.copy()
+    while True:
+        both = free[E[:, 0]] & free[E[:, 1]]
+        short = free & (np.bincount(E[both].ravel(), minlength=n) < min_walls)
+        if not short.any():
+            return free, E[both]
+        free &= ~short
+
+
 def refine_heights(
     mesh: CMesh,
     points: FloatArray,
@@ -456,7 +478,9 @@ def refine_heights(
     only remove points, they cannot pull the band. The hinge lines (position
     across the hinge, direction) are kept. By default only nodes whose walls all
     end at found nodes are refined (a wall towards a missing node has no model);
-    the others keep their heights and serve as fixed ends.
+    the others keep their heights. Only walls between two refined nodes enter the fit
+    (a kept node's height error would pass to its refined neighbours,
+    :func:`_refined_walls`).
 
     Parameters
     ----------
@@ -487,10 +511,10 @@ def refine_heights(
     E = mesh.edges
     n = mesh.n_vertices
     use = found[E[:, 0]] & found[E[:, 1]]
-    Eu = E[use]
     n_walls = np.bincount(E.ravel(), minlength=n)
-    n_used = np.bincount(Eu.ravel(), minlength=n)
+    n_used = np.bincount(E[use].ravel(), minlength=n)
     free = found & (n_used >= n_walls - max_missing) & (n_used >= min_walls)
+    free, Eu = _refined_walls(E, free, min_walls)
     out = np.asarray(positions, dtype=np.float64).copy()
     dh = np.zeros(n)
     var = np.full(n, np.nan)

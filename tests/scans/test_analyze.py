@@ -422,7 +422,11 @@ def test_tolerance_names_exactly_the_items_perturbed_beyond_it(tmp_path):
         assert f"id='{table}'" in html
     assert html.count("<table class='sortable'>") == 4  # 3 worst-20 tables and all nodes
     assert "<th>l_e - l (mm)</th>" in html and "<th>(l_e - l) / l (relative to l)</th>" in html
-    assert "<script>" in html and "aria-sort" in html and "http" not in html.split("<body>")[1]
+    # no external resources: "http:" (a ':' cannot occur inside the embedded base64 images,
+    # which may hold "http" by chance)
+    body = html.split("<body>")[1]
+    assert "<script>" in html and "aria-sort" in html
+    assert "http:" not in body and "https:" not in body
     worst = want_edges[np.argmax(edge_dev[np.searchsorted(t.edges, want_edges)])]
     first = html.split("id='worst-edges'")[1].split("<tbody><tr>")[1]
     assert first.startswith(f"<td data-v='{worst}'>{worst}</td>")

@@ -142,3 +142,38 @@ def test_each_point_goes_to_its_nearest_wall_first_of_equals():
     assert np.array_equal(got, ref)
     assert len(np.unique(pi[got])) == len(got) == len(np.unique(pi))
     assert len(_nearest_wall(pi[:0], dist[:0])) == 0
+
+
+def test_a_wrong_kept_height_does_not_pull_its_refined_neighbours(sim):
+    """A node kept at its local height (a wall towards a missing node) whose height is
+    wrong by 0.02 l: only walls between refined nodes enter the joint fit, so its
+    neighbours' heights come out as without the error (the wall to it would pull them
+    the other way by a fraction of it)."""
+    m = solver.demo_mesh()
+    V = sim.as_built.vertices
+    _, N = _heights(sim, V)
+    nb = [set() for _ in range(m.n_vertices)]
+    for a, b in m.edges:
+        nb[a].add(b)
+        nb[b].add(a)
+    missing = 125  # an interior node; its neighbours are kept at their heights
+    kept = sorted(nb[missing])
+    found = np.ones(len(V), dtype=bool)
+    found[missing] = False
+    refined_nb = sorted({w for k in kept for w in nb[k]} - set(kept) - {missing})
+    assert refined_nb
+    outs = []
+    for err in (0.0, 0.02 * L):
+        pos = V.copy()
+        pos[missing] = np.nan
+        pos[kept] += err * N[kept]
+        out, dh, _, _ = refine_heights(
+            m, sim.points, pos, N, found, delta=strip_width(m) / 2, length=L
+        )
+        np.testing.assert_array_equal(dh[kept], 0.0)  # kept at their local heights
+        outs.append(_heights(sim, out)[0])
+    # the refined neighbours of the wrong nodes do not move with the error
+    shift = np.abs(outs[1][refined_nb] - outs[0][refined_nb]) / L
+    assert shift.max() < 1e-9, shift.max()
+    # and they are refined at all (their height came out of the fit)
+    assert np.isfinite(outs[0][refined_nb]).all()
