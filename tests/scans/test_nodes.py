@@ -26,6 +26,15 @@ def _heights(sim, pos):
     return np.einsum("ij,ij->i", pos - sim.as_built.vertices, N), N
 
 
+def _neighbours(m):
+    """Each node's set of neighbours."""
+    nb = [set() for _ in range(m.n_vertices)]
+    for a, b in m.edges:
+        nb[a].add(b)
+        nb[b].add(a)
+    return nb
+
+
 def test_band_nll_derivatives_match_finite_differences():
     x = np.linspace(-1.6, 1.6, 41)
     sig = np.full_like(x, 0.05)
@@ -65,10 +74,7 @@ def test_missing_nodes_stay_missing_and_poorly_connected_nodes_keep_their_height
     m = solver.demo_mesh()
     V = sim.as_built.vertices
     _, N = _heights(sim, V)
-    nb = [set() for _ in range(m.n_vertices)]
-    for a, b in m.edges:
-        nb[a].add(b)
-        nb[b].add(a)
+    nb = _neighbours(m)
     v = 125  # an interior node
     missing = [v, *sorted(nb[v])[:2]]
     found = np.ones(len(V), dtype=bool)
@@ -152,10 +158,7 @@ def test_a_wrong_kept_height_does_not_pull_its_refined_neighbours(sim):
     m = solver.demo_mesh()
     V = sim.as_built.vertices
     _, N = _heights(sim, V)
-    nb = [set() for _ in range(m.n_vertices)]
-    for a, b in m.edges:
-        nb[a].add(b)
-        nb[b].add(a)
+    nb = _neighbours(m)
     missing = 125  # an interior node; its neighbours are kept at their heights
     kept = sorted(nb[missing])
     found = np.ones(len(V), dtype=bool)
