@@ -108,6 +108,9 @@ def analyze(
     seeds : number of RANSAC runs.
     radius : scan points within ``radius * l`` of a hinge are used for it.
     threads : Open3D threads (1 makes RANSAC reproducible; None leaves Open3D's default).
+        The per-point parts whose result does not depend on it (normals, FPFH
+        features, closest points, k-d tree queries) use
+        :func:`scans.workers.spare_threads` (both cores; one in a daemonic worker).
     joint_heights : refine the node heights jointly from the whole walls
         (:func:`scans.heights.refine_heights`; ``surface="walls"`` only).
     tolerance : ``(edge_rel, sphericity_rel)`` relative to l: pass/fail of every edge,

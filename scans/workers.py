@@ -15,6 +15,10 @@ Processes are used only where they pay and are allowed: at least
 children (a daemonic worker of a process pool or a Dask nanny may not; a batch
 of analyses is parallel across analyses already). A pool whose worker dies
 falls back to the parent process (logged), so a run never fails for it.
+
+The same rule lends threads (:func:`spare_threads`, :func:`open3d_threads`) to the
+per-point library calls whose result does not depend on the thread count (Open3D's
+normals, FPFH features and closest points; scipy's k-d tree queries).
 """
 
 from __future__ import annotations
