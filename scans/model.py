@@ -299,16 +299,16 @@ def signed_distances(
         o3d.core.Tensor(Vt.astype(np.float32)), o3d.core.Tensor(Tt.astype(np.uint32))
     )
     out = np.empty(len(P))
-    for a in range(0, len(P), 500_000):
-        q = P[a : a + 500_000]
-        with open3d_threads(spare_threads()):  # each query alone: any thread count
+    with open3d_threads(spare_threads()):  # each query alone: any thread count
+        for a in range(0, len(P), 500_000):
+            q = P[a : a + 500_000]
             res = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
-        cp = res["points"].numpy().astype(np.float64)
-        tid = res["primitive_ids"].numpy().astype(np.int64)
-        tri = Vt[Tt[tid]]
-        tn = normalize(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
-        diff = q - cp
-        dist = np.linalg.norm(diff, axis=1)
-        sign = np.sign(np.einsum("ij,ij->i", diff, tn))
-        out[a : a + len(q)] = np.where(sign == 0, 1.0, sign) * dist
+            cp = res["points"].numpy().astype(np.float64)
+            tid = res["primitive_ids"].numpy().astype(np.int64)
+            tri = Vt[Tt[tid]]
+            tn = normalize(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+            diff = q - cp
+            dist = np.linalg.norm(diff, axis=1)
+            sign = np.sign(np.einsum("ij,ij->i", diff, tn))
+            out[a : a + len(q)] = np.where(sign == 0, 1.0, sign) * dist
     return out

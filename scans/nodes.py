@@ -41,9 +41,8 @@ from solver import CMesh
 from solver.geometry import normalize
 from solver.progress import progress
 
-from .heights import THREADS
 from .model import TOP_BAND, Surface
-from .workers import ForkPool
+from .workers import ForkPool, spare_threads
 
 log = logging.getLogger(__name__)
 
@@ -866,7 +865,8 @@ def _fit_pass(
     The nodes are independent: ``pool`` fits ranges of them in worker processes
     (:mod:`scans.workers`); the result does not depend on the number of processes.
     """
-    workers = 1 if pool.processes > 1 else THREADS
+    # the ball queries: on one thread in each worker process, else on the spare threads
+    workers = 1 if pool.processes > 1 else spare_threads()
     args = (guess_pos, guess_dir, plane_tol, win, workers)
     spans = pool.imap_ranges(_fit_range, args)
     parts = list(progress(spans, total=len(pool.ranges()), desc=label))
