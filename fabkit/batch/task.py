@@ -5,9 +5,11 @@ the serial engine). It takes the task as plain data and the output folder as a
 path, never arrays. Everything the stages write is staged in a hidden folder
 inside ``OUT/tasks/ID`` (:class:`solver.io.OutputFolder`) and renamed into
 place when the last stage has finished, ``task.json`` last: a task folder with
-a ``task.json`` of status ``ok`` whose files are all there is complete, and a
-re-run of the batch skips it (:func:`completed_row`). A task that fails leaves
-only its ``task.json`` (status ``failed``, the error), and its row says why.
+a ``task.json`` of status ``ok`` whose files are all there is complete: a
+re-run of the batch skips it (:func:`completed_row`), and when Dask computes a
+finished task again because its result died with a worker, the task reads its
+row back instead of running twice. A task that fails leaves only its
+``task.json`` (status ``failed``, the error), and its row says why.
 Math libraries run single-threaded inside each stage (threadpoolctl): one
 worker process per core, one thread each. Files are not flushed to disk one by
 one inside a task (:func:`solver.io.durable`): the writes and renames stay
@@ -123,6 +125,19 @@ def _prepare(folder: Path, run_id: str) -> int:
     return attempts
 
 
+def _done_in_this_run(
+    spec: TaskSpec, out: str | os.PathLike[str], run_id: str
+) -> dict[str, Any] | None:
+    """The row of this task when an attempt of this very run has already completed it."""
+    try:
+        doc = json.loads((task_folder(out, spec) / ATTEMPTS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("run") != run_id:
+        return None
+    return completed_row(spec, out)
+
+
 def attempts_of(folder: Path) -> int:
     """How many attempts the task folder has seen in its last run (0 when none)."""
     try:
@@ -214,6 +229,10 @@ def run_task(spec: TaskSpec, out: str, run_id: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     started_at = time.time()  # wall clock, comparable between the processes of one machine
     folder = task_folder(out, spec)
+    done = _done_in_this_run(spec, out, run_id)
+    if done is not None:  # Dask recomputes a result lost with its worker: read it back
+        log.info("task %s: already complete in this run; its task.json is the result", spec.id)
+        return done
     attempts = _prepare(folder, run_id)
     row = base_row(spec)
     times: dict[str, float] = {}

@@ -187,15 +187,53 @@ stages:
 """)  # fmt: skip
     res = run(batch, tmp_path / "out", scheduler="local", workers=2)
     none, once, always = res.rows
-    # a finished task whose result still sat on a worker that later died is computed again
-    # (Dask loses results with their worker), so the healthy task may show 2 attempts
-    assert (none["status"], none["die.survived"]) == ("ok", True) and none["attempts"] in (1, 2)
+    # Dask computes a finished task again when its result dies with a worker: run_task then
+    # reads its task.json back instead of running it a second time, so attempts stay exact
+    assert (none["status"], none["attempts"], none["die.survived"]) == ("ok", 1, True)
     assert (once["status"], once["attempts"], once["die.survived"]) == ("ok", 2, True)
     assert always["status"] == "failed" and always["attempts"] == 2
     assert "worker died" in always["error"] and "KilledWorker" in always["error"]
     doc = json.loads((tmp_path / "out" / "tasks" / "002" / "task.json").read_text())
     assert doc["row"]["status"] == "failed"
     assert not [p for p in (tmp_path / "out" / "tasks" / "002").iterdir() if p.is_dir()]
+
+
+COUNTER = '''
+from pathlib import Path
+
+
+def stage(ctx, *, log: str = ""):
+    """Append a line to ``log`` each time it runs."""
+    with open(log, "a", encoding="utf-8") as f:
+        f.write("ran\\n")
+    return {"runs": len(Path(log).read_text(encoding="utf-8").splitlines())}
+'''
+
+
+def test_a_task_complete_in_this_run_is_read_back_not_run_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from fabkit.batch.task import run_task
+
+    mods = tmp_path / "mods"
+    mods.mkdir()
+    (mods / "batch_counter.py").write_text(COUNTER, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(mods))
+    ran = tmp_path / "ran.txt"
+    plan = load(write(tmp_path, f"""\
+mesh: {{generator: knet, rows: 5, cols: 4}}
+stages:
+  - batch_counter:stage: {{log: "{ran}"}}
+    as: count
+"""))  # fmt: skip
+    (spec,) = plan.tasks
+    out = str(tmp_path / "out")
+    first = run_task(spec, out, "run-a")
+    again = run_task(spec, out, "run-a")  # what Dask does when the result was lost
+    assert (first["status"], first["attempts"], first["count.runs"]) == ("ok", 1, 1)
+    assert again == first and ran.read_text().splitlines() == ["ran"]
+    other = run_task(spec, out, "run-b")  # another run (asked to redo the task) runs it
+    assert (other["attempts"], other["count.runs"]) == (1, 2)
 
 
 def test_an_unreachable_scheduler_is_a_clear_error_and_nothing_starts(tmp_path: Path) -> None:
