@@ -74,7 +74,10 @@ def test_there_are_notebooks() -> None:
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path: Path, tmp_path: Path) -> None:
+def test_notebook_runs(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a notebook writes into tempfile.mkdtemp() for its reader to look at; the kernel inherits
+    # TMPDIR, so here that lands in pytest's tmp_path (pruned) instead of piling up in /tmp
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
     t0 = time.perf_counter()
     nb = execute(path, tmp_path)
     dt = time.perf_counter() - t0
