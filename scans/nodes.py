@@ -815,20 +815,23 @@ class _Fits(NamedTuple):
 
 
 def _fit_range(
-    state: tuple[IntArray, list[IntArray], FloatArray, Any],
+    state: tuple[IntArray, list[IntArray], FloatArray, Any, FloatArray],
     lo: int,
     hi: int,
     guess_pos: FloatArray,
     guess_dir: FloatArray,
+    known: NDArray[np.bool_],
     plane_tol: float,
     win: _Window,
     workers: int,
 ) -> _Fits:
     """Nodes ``lo .. hi - 1`` fitted from the guesses (in a worker of :class:`ForkPool`).
 
-    ``state`` is (edges, incident edges per node, points, their k-d tree).
+    ``state`` is (edges, incident edges per node, points, their k-d tree, the design's
+    nodes). ``known`` marks the guesses that are found nodes; a wall's other end that is
+    not known is guessed by :func:`_far_ends`.
     """
-    E, inc, points, tree = state
+    E, inc, points, tree, V0 = state
     m = hi - lo
     near = tree.query_ball_point(guess_pos[lo:hi], win.reach, workers=workers)  # sorted lists
     out = _Fits(
@@ -840,7 +843,7 @@ def _fit_range(
         edges = inc[v]
         other = np.where(E[edges, 0] == v, E[edges, 1], E[edges, 0])
         X = points[np.asarray(near[i], dtype=np.int64)]
-        ends = (guess_pos[other], guess_dir[other])
+        ends = (_far_ends(v, other, guess_pos, known, V0), guess_dir[other])
         node = _fit_node(X, guess_pos[v], guess_dir[v], ends, plane_tol, win)
         if isinstance(node, str):
             out.reason[i] = node
@@ -852,22 +855,49 @@ def _fit_range(
     return out
 
 
+def _far_ends(
+    v: int, other: IntArray, guess_pos: FloatArray, known: NDArray[np.bool_], V0: FloatArray
+) -> FloatArray:
+    """The guessed other ends of node ``v``'s walls, which set each band's slope.
+
+    A found neighbour is where it was found. A neighbour not found is the design's
+    edge from ``v`` laid off at ``v``'s guess, not the design node itself. The design
+    is where the registration put it, and walls, which all stand along the hinges,
+    pin a registration along them only by their band edges: on a sparse scan the
+    design can sit several hundredths of l off along the hinges (plates hex, seed 6:
+    the found nodes 0.048 l above it on average, the as-built's own displacement
+    0.008 l rms). A wall aimed at the design node from the found ``v`` is tilted by
+    that offset over l, and over the window 0.03-0.3 l this moved the band centre,
+    and so the height, by several of its sigmas: there, the nodes with two missing
+    neighbours were 3.5 sigmas high on average, now 0.04; those without a missing
+    neighbour were and are unbiased. In the first pass every guess is the design's,
+    and both rules agree.
+    """
+    ends = guess_pos[other].copy()
+    far = ~known[other]
+    if far.any():
+        ends[far] = guess_pos[v] + (V0[other[far]] - V0[v])
+    return ends
+
+
 def _fit_pass(
     pool: ForkPool,
     guess_pos: FloatArray,
     guess_dir: FloatArray,
+    known: NDArray[np.bool_],
     plane_tol: float,
     win: _Window,
     label: str,
 ) -> NodeFit:
     """Every node fitted once from the guesses ``guess_pos``, ``guess_dir``.
 
+    ``known`` marks the guesses that are nodes found by the pass before.
     The nodes are independent: ``pool`` fits ranges of them in worker processes
     (:mod:`scans.workers`); the result does not depend on the number of processes.
     """
     # the ball queries: on one thread in each worker process, else on the spare threads
     workers = 1 if pool.processes > 1 else spare_threads()
-    args = (guess_pos, guess_dir, plane_tol, win, workers)
+    args = (guess_pos, guess_dir, known, plane_tol, win, workers)
     spans = pool.imap_ranges(_fit_range, args)
     parts = list(progress(spans, total=len(pool.ranges()), desc=label))
     P_out, D_out, conf, walls, npts, resid, extent, cov = (
@@ -931,16 +961,17 @@ def recover_nodes(
     pos = V0.copy()
     dirs = normalize(np.asarray(normals, dtype=np.float64)).copy()
     fit: NodeFit | None = None
-    state = (mesh.edges, _incident(mesh), points, tree)
+    state = (mesh.edges, _incident(mesh), points, tree, V0)
     with ForkPool(state, mesh.n_vertices, processes) as pool:
         for pas in range(passes):
             plane_tol = (0.06 if pas == 0 else 0.03) * length
             guess_pos, guess_dir = pos.copy(), dirs.copy()
+            known = np.zeros(len(V0), dtype=bool)
             if fit is not None:
-                miss = ~fit.found
-                guess_pos[miss], guess_dir[miss] = V0[miss], normals[miss]
+                known = fit.found.copy()
+                guess_pos[~known], guess_dir[~known] = V0[~known], normals[~known]
             label = f"nodes (pass {pas + 1})"
-            fit = _fit_pass(pool, guess_pos, guess_dir, plane_tol, win, label)
+            fit = _fit_pass(pool, guess_pos, guess_dir, known, plane_tol, win, label)
             found = fit.found
             pos = np.where(found[:, None], fit.positions, V0)
             dirs = np.where(found[:, None], fit.directions, normals)

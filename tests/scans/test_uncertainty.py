@@ -102,6 +102,54 @@ def test_a_partly_visible_node_gets_its_uncertainty_from_the_points_it_has():
     assert actual == pytest.approx(pred, rel=0.3)
 
 
+def test_nodes_next_to_missing_ones_keep_unbiased_heights_when_the_design_sits_off():
+    """A registration that leaves the design off along the hinges (walls pin it there only
+    by their band edges; 0.048 l on a sparse plates scan) must not tilt the walls towards
+    the nodes that are not found, which biased their neighbours' heights."""
+    from scipy.spatial import cKDTree
+
+    from scans import nodes
+    from scans.model import strip_width
+
+    m = solver.demo_mesh()
+    sim = simulate(m, seed=31, units="mm", motion=False)
+    V = sim.as_built.vertices
+    N = sim.as_built.normals / np.linalg.norm(sim.as_built.normals, axis=1, keepdims=True)
+    N0 = m.normals / np.linalg.norm(m.normals, axis=1, keepdims=True)
+    nb = [set() for _ in range(m.n_vertices)]
+    for a, b in m.edges:
+        nb[a].add(b)
+        nb[b].add(a)
+    missing = {v for v in range(m.n_vertices) if len(nb[v]) == 4 and v % 7 == 0}
+    d, _ = cKDTree(V[sorted(missing)]).query(sim.points)
+    P = sim.points[d > 0.45 * L]  # no points near them: they are not found
+    up = N0.mean(axis=0) / np.linalg.norm(N0.mean(axis=0))
+    guess = m.with_vertices(m.vertices + 0.05 * L * up)  # the design 0.05 l off the hinges
+    near = np.array([bool(nb[v] & missing) for v in range(m.n_vertices)])
+
+    def mean_z(far_ends=None):
+        kept = nodes._far_ends
+        if far_ends is not None:
+            nodes._far_ends = far_ends
+        try:
+            fit = nodes.recover_nodes(guess, N0, P, delta=strip_width(m) / 2, length=L, processes=1)
+        finally:
+            nodes._far_ends = kept
+        h = np.einsum("ij,ij->i", fit.positions - V, N)
+        s = np.sqrt(np.einsum("ij,ijk,ik->i", N, np.nan_to_num(fit.covariance), N))
+        assert not (fit.found & np.isin(np.arange(m.n_vertices), list(missing))).any()
+        z = h / s
+        return float(np.mean(z[fit.found & near])), float(np.mean(z[fit.found & ~near]))
+
+    z_near, z_far = mean_z()
+    # about 100 nodes next to a missing one: their mean error is within 0.3 of their sigma,
+    # as for the others
+    assert abs(z_near) < 0.3 and abs(z_far) < 0.3, (z_near, z_far)
+    # walls aimed at the design nodes themselves (the rule before): 1.2 sigmas low
+    z_old, _ = mean_z(lambda v, other, guess_pos, known, V0: guess_pos[other].copy())
+    assert z_old < -0.8, z_old
+
+
 def test_noise_correction_of_gaussian_node_errors_with_known_covariance():
     # a grid whose true edge lengths spread by a known std; nodes measured with
     # Gaussian errors of a known anisotropic covariance
