@@ -432,10 +432,11 @@ def _refined_walls(
     """The nodes to refine and the walls that refine them: only walls between two of them.
 
     A wall from a refined node to a node kept at its local height would hold that
-    height as exact: its error (on a scan that sees little of the model, local heights
-    off by 5-10 of their sigmas) would move the refined node the other way, unseen by
+    height as exact: its error would move the refined node the other way, unseen by
     the joint fit's variance (plates hex10 seed 6: a kept node 0.0165 l high moved its
-    refined neighbour 0.005 l down). So a node stays refined only while at least
+    refined neighbour 0.005 l down; that height was one of the local heights next to
+    missing nodes that were 5-10 of their sigmas off until the walls towards missing
+    nodes were aimed right, :func:`scans.nodes._far_ends`). So a node stays refined only while at least
     ``min_walls`` of its walls end at refined nodes (repeated until no node drops).
     """
     n = len(free)
