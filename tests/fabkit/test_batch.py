@@ -151,6 +151,14 @@ def test_local_cluster_gives_the_serial_rows_and_bytes(serial_run: tuple, tmp_pa
     assert json.loads((tmp_path / "out" / "batch.json").read_text())["allowed_failures"] == 1
 
 
+def stage_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, source: str) -> None:
+    """A stage module ``name`` importable here and in the workers (they get our sys.path)."""
+    mods = tmp_path / "mods"
+    mods.mkdir(exist_ok=True)
+    (mods / f"{name}.py").write_text(source, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(mods))
+
+
 KILLER = '''
 import os
 from pathlib import Path
@@ -168,10 +176,7 @@ def stage(ctx, *, mode: str = "none", marker: str = ""):
 def test_a_killed_worker_is_retried_once_then_the_task_fails(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    mods = tmp_path / "mods"
-    mods.mkdir()
-    (mods / "batch_killer.py").write_text(KILLER, encoding="utf-8")
-    monkeypatch.syspath_prepend(str(mods))  # the spawned workers get the parent's sys.path
+    stage_module(tmp_path, monkeypatch, "batch_killer", KILLER)
     marker = tmp_path / "died-once"
     batch = write(tmp_path, f"""\
 mesh: {{generator: knet, rows: 5, cols: 4}}
@@ -215,10 +220,7 @@ def test_a_task_complete_in_this_run_is_read_back_not_run_again(
 ) -> None:
     from fabkit.batch.task import run_task
 
-    mods = tmp_path / "mods"
-    mods.mkdir()
-    (mods / "batch_counter.py").write_text(COUNTER, encoding="utf-8")
-    monkeypatch.syspath_prepend(str(mods))
+    stage_module(tmp_path, monkeypatch, "batch_counter", COUNTER)
     ran = tmp_path / "ran.txt"
     plan = load(write(tmp_path, f"""\
 mesh: {{generator: knet, rows: 5, cols: 4}}
