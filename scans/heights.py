@@ -436,8 +436,9 @@ def _refined_walls(
     the joint fit's variance (plates hex10 seed 6: a kept node 0.0165 l high moved its
     refined neighbour 0.005 l down; that height was one of the local heights next to
     missing nodes that were 5-10 of their sigmas off until the walls towards missing
-    nodes were aimed right, :func:`scans.nodes._far_ends`). So a node stays refined only while at least
-    ``min_walls`` of its walls end at refined nodes (repeated until no node drops).
+    nodes were aimed right, :func:`scans.nodes._far_ends`). So a node stays refined
+    only while at least ``min_walls`` of its walls end at refined nodes (repeated
+    until no node drops).
     """
     n = len(free)
     free = free.copy()
