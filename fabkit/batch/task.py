@@ -106,14 +106,8 @@ def _prepare(folder: Path, run_id: str) -> int:
     """Empty the task folder of an earlier attempt; return this attempt's number in the run."""
     folder.mkdir(parents=True, exist_ok=True)
     counter = folder / ATTEMPTS
-    attempts = 1
-    if counter.exists():
-        try:
-            doc = json.loads(counter.read_text(encoding="utf-8"))
-            if doc.get("run") == run_id:
-                attempts = int(doc.get("attempts", 0)) + 1
-        except (ValueError, OSError):
-            attempts = 1
+    doc = _counter(folder)
+    attempts = _count(doc) + 1 if doc and doc.get("run") == run_id else 1
     for p in folder.iterdir():
         if p.name == ATTEMPTS:
             continue
@@ -125,25 +119,36 @@ def _prepare(folder: Path, run_id: str) -> int:
     return attempts
 
 
+def _counter(folder: Path) -> dict[str, Any] | None:
+    """The task folder's attempt counter ``{"run": ..., "attempts": ...}``, or None."""
+    try:
+        doc = json.loads((folder / ATTEMPTS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 def _done_in_this_run(
     spec: TaskSpec, out: str | os.PathLike[str], run_id: str
 ) -> dict[str, Any] | None:
     """The row of this task when an attempt of this very run has already completed it."""
-    try:
-        doc = json.loads((task_folder(out, spec) / ATTEMPTS).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    if not isinstance(doc, dict) or doc.get("run") != run_id:
+    doc = _counter(task_folder(out, spec))
+    if doc is None or doc.get("run") != run_id:
         return None
     return completed_row(spec, out)
 
 
+def _count(doc: dict[str, Any] | None) -> int:
+    """The attempts a counter holds (0 when none or unreadable)."""
+    try:
+        return int((doc or {})["attempts"])
+    except (KeyError, TypeError, ValueError):
+        return 0
+
+
 def attempts_of(folder: Path) -> int:
     """How many attempts the task folder has seen in its last run (0 when none)."""
-    try:
-        return int(json.loads((folder / ATTEMPTS).read_text(encoding="utf-8"))["attempts"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0
+    return _count(_counter(folder))
 
 
 def _design(spec: TaskSpec) -> tuple[solver.CMesh | None, Path | None]:
