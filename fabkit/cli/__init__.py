@@ -24,6 +24,7 @@ import select
 import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
+from typing import NoReturn
 
 from solver import FabkitError
 from solver.command import QUIET_HELP, Terminated, sigterm_raises
@@ -72,10 +73,19 @@ def _providers(problems: list[str]) -> list[Register]:
     return found
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of every other bad input: a bad option is
+    ``PROG: error: what (PROG -h: the options)`` and exit 2, not the usage block and
+    then the line (the subcommands' parsers are of this class too)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_ERROR, f"{self.prog}: error: {message} ({self.prog} -h: the options)\n")
+
+
 def build_parser(problems: list[str] | None = None) -> argparse.ArgumentParser:
     """The full argument parser (all subcommands that load registered; the failures
     of those that do not are appended to ``problems``)."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="fabkit",
         description="Design, fabricate and measure deployable strip structures (C-meshes).",
     )

@@ -33,6 +33,21 @@ def test_version_and_help(capsys: pytest.CaptureFixture[str]) -> None:
         assert "usage: fabkit" in capsys.readouterr().out
 
 
+def test_a_bad_option_is_one_error_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv, what in (
+        (["scan", "analyze", "s.ply", "d.cmesh.json", "--out", "o", "--thickness", "abc"],
+         "fabkit scan analyze: error: argument --thickness: invalid float value: 'abc'"),
+        (["check"], "fabkit check: error: the following arguments are required: mesh"),
+        (["nope"], "fabkit: error: argument COMMAND: invalid choice: 'nope'"),
+    ):  # fmt: skip
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        out, err = capsys.readouterr()
+        assert e.value.code == 2 and out == ""
+        assert err.count("\n") == 1 and err.startswith(what), err
+        assert "-h: the options" in err
+
+
 def test_python_dash_m() -> None:
     r = subprocess.run(
         [sys.executable, "-m", "fabkit", "--version"], capture_output=True, text=True, check=True
